@@ -1,0 +1,8 @@
+"""Cameras and rigs: intrinsics, distortion, ``cam_from_world`` poses, rig files and calibration.
+
+Knows nothing of bodies or networks (docs/conventions.md for frames and units).
+"""
+
+from calib.camera import CalibrationError as CalibrationError
+from calib.camera import Camera as Camera
+from calib.rig import Rig as Rig

@@ -1,0 +1,66 @@
+"""Shape and value checks that raise ``ValueError`` naming what was expected.
+
+Use these instead of ``assert`` (which ``python -O`` removes). Shapes are given
+as a list of dimension specs: an int (exact size), a str (any size; the same
+name must match the same size within one call) or ``"*"`` (any number of
+leading dimensions, only first).
+
+Example:
+    >>> import torch
+    >>> check_shape(torch.zeros(2, 24, 3), ["*", 24, 3], "joints")
+    >>> check_shape(torch.zeros(2, 23, 3), ["*", 24, 3], "joints")
+    Traceback (most recent call last):
+    ...
+    ValueError: joints: expected shape [*, 24, 3], got [2, 23, 3]
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+Array = Any  # torch.Tensor | np.ndarray
+
+
+def check_shape(x: Array, spec: Sequence[int | str], name: str = "array") -> None:
+    """Raise ``ValueError`` unless ``x.shape`` matches ``spec`` (see module doc)."""
+    shape = tuple(x.shape)
+    spec = list(spec)
+    want = "[" + ", ".join(str(s) for s in spec) + "]"
+    got = "[" + ", ".join(str(s) for s in shape) + "]"
+    if spec and spec[0] == "*":
+        tail = spec[1:]
+        if len(shape) < len(tail):
+            raise ValueError(f"{name}: expected shape {want}, got {got}")
+        shape = shape[len(shape) - len(tail):]
+        spec = tail
+    if len(shape) != len(spec):
+        raise ValueError(f"{name}: expected shape {want}, got {got}")
+    named: dict[str, int] = {}
+    for s, n in zip(spec, shape):
+        if isinstance(s, int):
+            if s != n:
+                raise ValueError(f"{name}: expected shape {want}, got {got}")
+        else:
+            if named.setdefault(s, n) != n:
+                raise ValueError(f"{name}: expected shape {want}, got {got} ('{s}' differs)")
+
+
+def check_finite(x: Array, name: str = "array") -> None:
+    """Raise ``ValueError`` if ``x`` holds NaN or inf, saying how many and where the first is."""
+    if isinstance(x, torch.Tensor):
+        bad = ~torch.isfinite(x)
+        count = int(bad.sum())
+        if count:
+            first = tuple(int(i) for i in torch.nonzero(bad)[0])
+            raise ValueError(f"{name}: {count} non-finite value(s), first at index {first}")
+    else:
+        arr = np.asarray(x)
+        bad = ~np.isfinite(arr)
+        count = int(bad.sum())
+        if count:
+            first = tuple(int(i) for i in np.argwhere(bad)[0])
+            raise ValueError(f"{name}: {count} non-finite value(s), first at index {first}")

@@ -1,0 +1,37 @@
+"""Benchmarks behind ``mvfuse bench``; ``benchmarks/`` holds scripts that call them."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+
+def time_call(fn: Callable[[], object], repeats: int, warmup: int = 10) -> np.ndarray:
+    """Wall time of ``fn()`` in milliseconds, ``repeats`` samples after ``warmup`` untimed calls."""
+    for _ in range(warmup):
+        fn()
+    out = np.empty(repeats)
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out[i] = (time.perf_counter() - t0) * 1e3
+    return out
+
+
+class threads:
+    """Context manager: run torch on ``n`` threads (``None``: all cores), restoring the old count."""
+
+    def __init__(self, n: int | None) -> None:
+        self.n = n or os.cpu_count() or 1
+
+    def __enter__(self) -> int:
+        self.old = torch.get_num_threads()
+        torch.set_num_threads(self.n)
+        return self.n
+
+    def __exit__(self, *exc: object) -> None:
+        torch.set_num_threads(self.old)

@@ -1,0 +1,68 @@
+"""The ``mvfuse`` command line: one entry point, one module per subcommand.
+
+Each module named in ``_COMMANDS`` lives beside this file and defines
+``register(subparsers)``, which adds its subparser and sets ``func`` (a callable
+taking the parsed ``argparse.Namespace`` and returning an exit code).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+_COMMANDS: tuple[str, ...] = (
+    "body",
+    "bench",
+)
+
+EPILOG = """examples:
+  mvfuse demo                          # synthetic two-camera capture -> fused bodies -> viewer
+  mvfuse body standin -o standin.npz   # write the license-free stand-in body (not SMPL)
+  mvfuse bench body --json             # body-model forward-kinematics timings
+run 'mvfuse COMMAND --help' for each command's options and an example."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mvfuse",
+        description="Fuse per-camera SAM 3D Body predictions into one calibrated, world-frame body per person.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in _COMMANDS:
+        importlib.import_module(f"{__name__}.{name}").register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        (getattr(args, "_parser", None) or parser).print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except (FileNotFoundError, ValueError) as exc:
+        # Bad input from the user: a clear message, not a traceback.
+        print(f"mvfuse {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+
+
+def add_subcommand(sub: argparse._SubParsersAction, name: str, help: str, example: str) -> argparse.ArgumentParser:
+    """Add a subparser whose ``--help`` ends with an example, keeping its own help for sub-subcommands."""
+    p = sub.add_parser(
+        name, help=help, description=help, epilog=f"example:\n  {example}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.set_defaults(_parser=p, func=None)
+    return p
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
