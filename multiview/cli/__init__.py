@@ -13,7 +13,6 @@ import sys
 from collections.abc import Sequence
 
 _COMMANDS: tuple[str, ...] = (
-    "body",
     "bench",
 )
 

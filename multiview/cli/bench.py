@@ -13,7 +13,6 @@ import importlib
 from multiview.cli import add_subcommand
 
 _BENCHMARKS: tuple[str, ...] = (
-    "body",
 )
 
 
