@@ -6,3 +6,5 @@ Knows nothing of bodies or networks (docs/conventions.md for frames and units).
 from calib.camera import CalibrationError as CalibrationError
 from calib.camera import Camera as Camera
 from calib.rig import Rig as Rig
+from calib.io import load_rig as load_rig
+from calib.io import save_rig as save_rig

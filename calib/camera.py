@@ -93,7 +93,8 @@ class Camera:
             n = np.linalg.norm(g)
             if n < 1e-9:
                 raise CalibrationError(f"{where} gravity_cam: zero vector")
-            g = g / n
+            if abs(n - 1.0) > 1e-12:  # keep the stored bits of a unit vector (bit-exact file round trips)
+                g = g / n
         for k, v in (("K", K), ("dist", dist), ("R", R), ("t", t), ("gravity_cam", g)):
             if v is not None:
                 v.setflags(write=False)
@@ -118,6 +119,16 @@ class Camera:
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = self.R.T, self.center
         return T
+
+    @property
+    def viewing_direction(self) -> np.ndarray:
+        """``(3,)`` unit optical axis (camera +z) in the world frame: ``R^T [0, 0, 1]``."""
+        return self.R[2].copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        """``(3, 4)`` pinhole projection matrix ``K [R | t]`` (world -> homogeneous pixels, no distortion)."""
+        return self.K @ np.concatenate([self.R, self.t[:, None]], axis=1)
 
     def with_pose(self, R: np.ndarray, t: np.ndarray) -> "Camera":
         """A copy with another ``cam_from_world`` pose."""

@@ -1,0 +1,109 @@
+"""Load and save rigs in any supported format, chosen by name, file name or content.
+
+Example:
+    >>> from calib.io import load_rig, save_rig            # doctest: +SKIP
+    >>> rig = load_rig("Calib_qualisys.toml")               # Pose2Sim, detected from content
+    >>> save_rig(rig, "rig.toml")                           # mvfuse's own format
+    >>> save_rig(rig, "colmap_model/", fmt="colmap")        # a directory format needs fmt
+
+Formats (``list_formats()``): see docs/rig_format.md for each one's conventions.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+from calib.formats import RigFormat, RigFormatError
+from calib.rig import Rig
+
+# Sniffed in this order: the most specific content checks first.
+_FORMAT_MODULES = ("mvfuse_toml",)
+
+# File names that name a format when saving without ``fmt`` (checked before the extension).
+_NAME_HINTS = (
+    ("calib", "pose2sim"),          # Calib.toml, Calib_scene.toml
+    ("calibration", "anipose"),     # calibration.toml
+    ("camera_array", "caliscope"),  # camera_array.toml
+)
+_DEFAULT_BY_SUFFIX = {".toml": "mvfuse"}
+
+
+def _formats() -> dict[str, RigFormat]:
+    out: dict[str, RigFormat] = {}
+    for mod in _FORMAT_MODULES:
+        for f in getattr(importlib.import_module(f"calib.formats.{mod}"), "FORMATS", None) or (
+            importlib.import_module(f"calib.formats.{mod}").FORMAT,
+        ):
+            out[f.name] = f
+    return out
+
+
+def list_formats() -> list[RigFormat]:
+    """All supported formats, in detection order."""
+    return list(_formats().values())
+
+
+def get_format(name: str) -> RigFormat:
+    """The format called ``name``; a clear error listing the names otherwise."""
+    fmts = _formats()
+    key = name.strip().lower()
+    if key not in fmts:
+        raise RigFormatError(f"unknown rig format '{name}'; choose one of {sorted(fmts)}")
+    return fmts[key]
+
+
+def detect_format(path: str | Path) -> RigFormat:
+    """The format of an existing rig file or directory, from its content."""
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"rig file not found: {p}")
+    for f in _formats().values():
+        if f.sniff(p):
+            return f
+    raise RigFormatError(
+        f"{p}: not a recognised rig file or directory; pass a format explicitly, one of {sorted(_formats())}"
+    )
+
+
+def load_rig(path: str | Path, fmt: str | None = None) -> Rig:
+    """Read a rig from ``path`` (a file, or a directory for directory formats).
+
+    Args:
+        path: the rig file or directory.
+        fmt: a format name from ``list_formats()``; ``None`` detects it from the content.
+
+    Returns:
+        The rig, in mvfuse's conventions (``cam_from_world``, metres); ``metadata["source"]``
+        and ``metadata["source_format"]`` record where it came from.
+    """
+    p = Path(path)
+    f = get_format(fmt) if fmt else detect_format(p)
+    if not p.exists():
+        raise FileNotFoundError(f"rig file not found: {p}")
+    rig = f.read(p)
+    meta = {"source": str(p), "source_format": f.name, **rig.metadata} if f.name != "mvfuse" else rig.metadata
+    return Rig(rig.cameras, rig.world_origin, meta)
+
+
+def _format_for_output(path: Path) -> RigFormat:
+    stem, suffix = path.stem.lower(), path.suffix.lower()
+    for prefix, name in _NAME_HINTS:
+        if suffix == ".toml" and stem.startswith(prefix):
+            return get_format(name)
+    if suffix in _DEFAULT_BY_SUFFIX:
+        return get_format(_DEFAULT_BY_SUFFIX[suffix])
+    raise RigFormatError(
+        f"{path}: cannot tell the rig format from the file name; pass a format, one of {sorted(_formats())}"
+    )
+
+
+def save_rig(rig: Rig, path: str | Path, fmt: str | None = None) -> RigFormat:
+    """Write ``rig`` to ``path`` in format ``fmt`` (``None``: from the file name, ``.toml`` -> mvfuse).
+
+    Returns the format used. Directory formats create the directory.
+    """
+    p = Path(path)
+    f = get_format(fmt) if fmt else _format_for_output(p)
+    f.write(rig, p)
+    return f
