@@ -1,0 +1,43 @@
+"""``mvfuse view``: inspect a rig, a capture or a reconstruction result in the Viser web viewer."""
+
+from __future__ import annotations
+
+import argparse
+
+from multiview.cli import add_subcommand
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = add_subcommand(
+        sub, "view", "show cameras, per-view inputs and fused bodies in the Viser web viewer",
+        "mvfuse view out/result.npz --rig out/capture/rig.toml   # then open the printed URL",
+    )
+    p.add_argument("target", nargs="?", help="a result .npz from 'mvfuse reconstruct' (omit with --rig for a rig-only view)")
+    p.add_argument("--rig", help="rig file (any format 'mvfuse rig convert' reads)")
+    p.add_argument("--body", help="body model file the result was made with (default: the stand-in when the result used it)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 picks a free one)")
+    p.add_argument("--frame", type=int, default=0, help="frame to show first")
+    p.add_argument("--record", metavar="OUT.viser", help="write a recording of the timeline and exit")
+    p.add_argument("--html", metavar="OUT.html", help="write a self-contained HTML player of the timeline and exit")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from multiview.viewer import InspectionApp, serve
+    from multiview.viewer.loading import content_from_paths
+
+    if args.target is None and args.rig is None:
+        raise ValueError("give a result file, or --rig RIG for a rig-only view")
+    content = content_from_paths(args.target, rig=args.rig, body=args.body)
+    app = InspectionApp(content, host=args.host, port=args.port, frame=args.frame)
+    if args.record or args.html:
+        for out in (args.record, args.html):
+            if out:
+                print(f"wrote {app.record(out)}")
+        app.stop()
+        print("serve it over HTTP to play it back: see docs/viewer.md")
+        return 0
+    print(f"viewer at {app.url}  (Ctrl-C to stop)", flush=True)
+    serve(app)
+    return 0

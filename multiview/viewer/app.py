@@ -1,0 +1,150 @@
+"""The inspection app: a viser server with the scene, a timeline and panels.
+
+``serve()`` blocks until Ctrl-C; ``InspectionApp`` is the testable part.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import viser
+
+from multiview.viewer.content import FrameContent, SceneContent
+from multiview.viewer.scene import InspectionScene
+
+
+class InspectionApp:
+    """A viser server showing ``content``, bound to ``host``:``port`` (0 picks a free port)."""
+
+    def __init__(self, content: SceneContent, *, host: str = "127.0.0.1", port: int = 8080,
+                 fps: float | None = None, frame: int = 0) -> None:
+        self.content = content
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.scene = InspectionScene(self.server, content)
+        r = content.result
+        self.fps = float(fps or (r.fps if r is not None and r.fps > 0 else 30.0))
+        self._stop = threading.Event()
+        self._build_gui()
+        self.set_frame(frame)
+        self._player = threading.Thread(target=self._play_loop, daemon=True)
+        self._player.start()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.server.get_host()}:{self.server.get_port()}"
+
+    # -- GUI ---------------------------------------------------------------
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        n = self.content.num_frames
+        with gui.add_folder("Timeline"):
+            self.slider = gui.add_slider("Frame", min=0, max=max(n - 1, 0), step=1, initial_value=0,
+                                         disabled=n <= 1)
+            self.playing = gui.add_checkbox("Play", initial_value=False, disabled=n <= 1)
+            self.speed = gui.add_slider("Speed", min=0.1, max=4.0, step=0.1, initial_value=1.0)
+            prev_btn = gui.add_button("Previous frame")
+            next_btn = gui.add_button("Next frame")
+            worst_btn = gui.add_button("Jump to worst frame")
+        self.slider.on_update(lambda _: self._show(int(self.slider.value)))
+        prev_btn.on_click(lambda _: self.set_frame(self.scene.frame_index - 1))
+        next_btn.on_click(lambda _: self.set_frame(self.scene.frame_index + 1))
+        worst_btn.on_click(lambda _: self._jump_worst())
+        with gui.add_folder("Layers"):
+            for layer in self.scene.layer_visible:
+                cb = gui.add_checkbox(layer.capitalize(), initial_value=True)
+                cb.on_update(self._toggle(self.scene.layer_visible, layer, cb))
+        if self.content.camera_names:
+            with gui.add_folder("Cameras"):
+                for name in self.content.camera_names:
+                    cb = gui.add_checkbox(name, initial_value=True)
+                    cb.on_update(self._toggle(self.scene.camera_visible, name, cb))
+        with gui.add_folder("This frame"):
+            self.panel = gui.add_markdown("")
+
+    def _toggle(self, table: dict[str, bool], key: str, cb: viser.GuiCheckboxHandle):
+        def on_update(_: object) -> None:
+            table[key] = bool(cb.value)
+            self.scene.refresh()
+        return on_update
+
+    def _jump_worst(self) -> None:
+        k = self.content.worst_frame()
+        if k is not None:
+            self.set_frame(k)
+
+    # -- frames --------------------------------------------------------------
+    def set_frame(self, k: int) -> None:
+        """Show frame ``k`` (clamped) and move the slider to it."""
+        k = int(np.clip(k, 0, self.content.num_frames - 1))
+        if int(self.slider.value) != k:
+            self.slider.value = k  # triggers _show through on_update
+        else:
+            self._show(k)
+
+    def _show(self, k: int) -> None:
+        fc = self.scene.set_frame(k)
+        self.panel.content = self.panel_markdown(fc)
+
+    def panel_markdown(self, fc: FrameContent) -> str:
+        """Per-view weights and errors of the current frame, as a Markdown table."""
+        cams = self.content.camera_names
+        lines = [f"**Frame {fc.index}** / {self.content.num_frames - 1}, t = {fc.timestamp:.3f} s", ""]
+        if fc.people:
+            lines.append("| person | " + " | ".join(cams) + " | error |")
+            lines.append("|---" * (len(cams) + 2) + "|")
+            for p in fc.people:
+                if not p.valid:
+                    lines.append(f"| {p.person_id} | " + " | ".join("—" for _ in cams) + " | not seen |")
+                    continue
+                err = f"{p.error_mm:.0f} mm" if p.error_mm is not None else "—"
+                flag = " (1 view)" if p.single_view else ""
+                lines.append(f"| {p.person_id}{flag} | " + " | ".join(f"{w:.2f}" for w in p.view_weights)
+                             + f" | {err} |")
+        else:
+            lines.append("no people in this result")
+        return "\n".join(lines)
+
+    def _play_loop(self) -> None:
+        while not self._stop.is_set():
+            if self.playing.value and self.content.num_frames > 1:
+                nxt = (self.scene.frame_index + 1) % self.content.num_frames
+                self.set_frame(nxt)
+                time.sleep(1.0 / (self.fps * float(self.speed.value)))
+            else:
+                time.sleep(0.05)
+
+    # -- sharing ------------------------------------------------------------
+    def record(self, path: str | Path, *, frames: range | None = None) -> Path:
+        """Write a ``.viser`` recording (``.html`` if the suffix says so) that plays the timeline."""
+        path = Path(path)
+        frames = frames or range(self.content.num_frames)
+        start = self.scene.frame_index
+        serializer = self.server.get_scene_serializer()
+        for k in frames:
+            self.scene.set_frame(k)
+            serializer.insert_sleep(1.0 / self.fps)
+        self.scene.set_frame(start)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.suffix == ".html":
+            path.write_text(serializer.as_html())
+        else:
+            path.write_bytes(serializer.serialize())
+        return path
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.server.stop()
+
+
+def serve(app: InspectionApp) -> None:
+    """Block until Ctrl-C, then stop the server."""
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.stop()
