@@ -24,6 +24,7 @@ class InspectionApp:
         self.content = content
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.scene = InspectionScene(self.server, content)
+        self._frame_initial_camera()
         r = content.result
         self.fps = float(fps or (r.fps if r is not None and r.fps > 0 else 30.0))
         self._stop = threading.Event()
@@ -35,6 +36,19 @@ class InspectionApp:
     @property
     def url(self) -> str:
         return f"http://{self.server.get_host()}:{self.server.get_port()}"
+
+    def _frame_initial_camera(self) -> None:
+        # Start looking at the people (or the rig) from behind and above the cameras' centroid.
+        pts = [c.center for c in self.content.rig] if self.content.rig is not None else []
+        target = np.array([0.0, 0.0, 1.0])
+        r = self.content.result
+        if r is not None and r.valid.any():
+            target = r.joints[:, :, 0][r.valid].mean(axis=0)
+        span = max([np.linalg.norm(p - target) for p in pts] + [3.0])
+        cam = self.server.initial_camera
+        cam.position = tuple(target + np.array([0.0, -1.0, 0.6]) * span * 1.1)
+        cam.look_at = tuple(target)
+        cam.up = (0.0, 0.0, 1.0)
 
     # -- GUI ---------------------------------------------------------------
     def _build_gui(self) -> None:
