@@ -13,6 +13,7 @@ key                    shape, dtype         meaning
 ``person_ids``         [P] int64            stable identities over time
 ``valid``              [P, T] bool          a body was estimated for that person and frame
 ``single_view``        [P, T] bool          only one camera saw the person
+``filled``             [P, T] bool          no camera saw the person; interpolated over a short gap
 ``global_orient``      [P, T, 3] float32    root rotation, axis-angle, **world frame** (z up)
 ``body_pose``          [P, T, 21, 3] f32    joints 1..21 relative to their parents, axis-angle
 ``betas``              [P, T, S] float32    shape coefficients of the body model
@@ -24,7 +25,10 @@ key                    shape, dtype         meaning
 ``fps``                float                nominal frame rate of the capture
 =====================  ===================  ==============================================
 
-Rows where ``valid`` is False hold zeros (never NaN).
+Rows where ``valid`` is False hold zeros (never NaN). ``filled`` frames are valid (their
+values interpolated by :mod:`multiview.smoothing`); files without ``filled`` (written
+before it existed) read as all False. ``metadata`` (saved as ``metadata_keys`` /
+``metadata_values`` string arrays) carries provenance and the problems a run reported.
 """
 
 from __future__ import annotations
@@ -61,12 +65,15 @@ class Result:
     body_fingerprint: str = ""
     fps: float = 0.0
     metadata: dict[str, str] = field(default_factory=dict)
+    filled: np.ndarray | None = None  # [P, T] bool; None reads as all False
 
     def __post_init__(self) -> None:
         P, T = np.asarray(self.valid).shape
         C = len(self.camera_names)
+        if self.filled is None:
+            object.__setattr__(self, "filled", np.zeros((P, T), dtype=bool))
         want = {
-            "timestamps": (T,), "person_ids": (P,), "single_view": (P, T),
+            "timestamps": (T,), "person_ids": (P,), "single_view": (P, T), "filled": (P, T),
             "global_orient": (P, T, 3), "body_pose": (P, T, 21, 3), "transl": (P, T, 3),
             "joints": (P, T, 24, 3), "view_weights": (P, T, C),
         }
@@ -120,6 +127,8 @@ def load_result(path: str | Path) -> Result:
             if f.name == "metadata":
                 continue
             if f.name not in data:
+                if f.name == "filled":
+                    continue
                 raise ResultFileError(f"{path}: missing key '{f.name}'")
             kw[f.name] = data[f.name]
         kw["camera_names"] = tuple(str(n) for n in kw["camera_names"])
