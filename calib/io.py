@@ -18,7 +18,7 @@ from calib.formats import RigFormat, RigFormatError
 from calib.rig import Rig
 
 # Sniffed in this order: the most specific content checks first.
-_FORMAT_MODULES = ("mvfuse_toml",)
+_FORMAT_MODULES = ("mvfuse_toml", "caliscope", "pose2sim", "anipose", "easymocap", "colmap", "fastsam3d")
 
 # File names that name a format when saving without ``fmt`` (checked before the extension).
 _NAME_HINTS = (
@@ -26,7 +26,7 @@ _NAME_HINTS = (
     ("calibration", "anipose"),     # calibration.toml
     ("camera_array", "caliscope"),  # camera_array.toml
 )
-_DEFAULT_BY_SUFFIX = {".toml": "mvfuse"}
+_DEFAULT_BY_SUFFIX = {".toml": "mvfuse", ".json": "fastsam3d", ".yml": "easymocap"}
 
 
 def _formats() -> dict[str, RigFormat]:
