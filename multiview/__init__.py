@@ -1,1 +1,6 @@
 """What users run: reading SAM 3D Body outputs and captures, fusion pipeline, teleop, viewer, CLI."""
+
+from multiview.bridge import TopologyBridge as TopologyBridge
+from multiview.predictions import PredictionError as PredictionError
+from multiview.predictions import View as View
+from multiview.predictions import load_prediction as load_prediction

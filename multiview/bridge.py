@@ -1,0 +1,289 @@
+"""The topology bridge: a fixed linear map from a source mesh's vertices to the body model's.
+
+SAM 3D Body predicts MHR meshes (18439 vertices); the body model (SMPL format,
+6890 vertices for SMPL, the stand-in's own count otherwise) has another
+topology. The public MHR repository ships the map as barycentric coordinates:
+every SMPL vertex lies on one MHR triangle, ``smpl[i] = sum_k w[i, k] *
+mhr[faces[triangle_ids[i], k]]``. :class:`TopologyBridge` stores such a map as
+``k`` source indices and weights per target vertex and applies it to any
+batch, in numpy or torch.
+
+Fast path (measured by ``mvfuse bench bridge``): torch uses one
+``embedding_bag`` call (a fused gather + weighted sum over all views at once),
+about 2x faster than three ``index_select`` + ``addcmul`` and 4x faster than a
+sparse CSR matmul, which also needs the views transposed to ``[S, B*3]``
+first. numpy uses scipy's CSR matmul per view, about 5x faster than numpy
+fancy-index gathers, which materialise ``[B, T, k, 3]`` before summing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, overload
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+MHR_NUM_VERTICES = 18439
+MHR_NUM_FACES = 36874
+MHR_ASSETS_HINT = (
+    "get them from the public MHR repository (github.com/facebookresearch/MHR, Apache-2.0), "
+    "folder tools/mhr_smpl_conversion/assets/: mhr2smpl_mapping.npz and mhr_face_mask.ply"
+)
+
+
+class BridgeError(ValueError):
+    """A mapping or mesh file that cannot define a bridge (names file, key and value)."""
+
+
+class BridgeAssetsMissing(FileNotFoundError):
+    """A mapping or mesh file is absent; the message says which files and where to get them."""
+
+
+def read_mesh_faces(path: str | Path, num_vertices: int | None = MHR_NUM_VERTICES) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices [V, 3] float64 in the file's units, faces [F, 3] int64)`` of a triangle mesh file.
+
+    Vertex order is the file's (trimesh with ``process=False`` neither merges nor
+    reorders vertices), which is what barycentric maps index.
+    """
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise BridgeAssetsMissing(f"mesh file '{path}' not found; {MHR_ASSETS_HINT}")
+    try:
+        mesh = trimesh.load(path, process=False, force="mesh")
+    except Exception as exc:  # trimesh raises many types for corrupt files
+        raise BridgeError(f"{path}: not a readable mesh: {exc}") from None
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+        raise BridgeError(f"{path}: expected a triangle mesh, got faces of shape {list(faces.shape)}")
+    if num_vertices is not None and len(vertices) != num_vertices:
+        raise BridgeError(f"{path}: expected {num_vertices} vertices (MHR LOD1), got {len(vertices)}")
+    return vertices, faces
+
+
+def _load_npz(path: Path) -> dict[str, np.ndarray]:
+    if not path.is_file():
+        raise BridgeAssetsMissing(f"mapping file '{path}' not found; {MHR_ASSETS_HINT}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except Exception as exc:  # BadZipFile, EOFError, ValueError on truncated files
+        raise BridgeError(f"{path}: not a readable .npz mapping: {exc}") from None
+
+
+@dataclass(frozen=True, eq=False)
+class TopologyBridge:
+    """A linear map from source-mesh vertices to target (body-model) vertices.
+
+    ``target[..., i, :] = sum_k weights[i, k] * source[..., index[i, k], :]``.
+
+    Attributes:
+        index: ``[T, k]`` int64 source vertex per target vertex and slot (k = 3 for barycentric maps).
+        weights: ``[T, k]`` float64 weights (barycentric coordinates sum to 1 per row).
+        num_source: number of source vertices the input must have (18439 for MHR).
+        name: where it came from, for messages.
+    """
+
+    index: np.ndarray  # [T, k] int64
+    weights: np.ndarray  # [T, k] float64
+    num_source: int
+    name: str = ""
+    _torch_cache: dict[Any, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = field(default_factory=dict, repr=False)
+    _csr: sp.csr_array = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        index = np.ascontiguousarray(self.index, dtype=np.int64)
+        weights = np.ascontiguousarray(self.weights, dtype=np.float64)
+        if index.ndim != 2 or index.shape != weights.shape:
+            raise BridgeError(f"{self.name}: index and weights must both be [T, k], got "
+                              f"{list(index.shape)} and {list(weights.shape)}")
+        if index.size and (index.min() < 0 or index.max() >= self.num_source):
+            bad = int(index[(index < 0) | (index >= self.num_source)][0])
+            raise BridgeError(f"{self.name}: source index {bad} out of range [0, {self.num_source})")
+        if not np.all(np.isfinite(weights)):
+            raise BridgeError(f"{self.name}: weights hold NaN or inf")
+        index.flags.writeable = False
+        weights.flags.writeable = False
+        object.__setattr__(self, "index", index)
+        object.__setattr__(self, "weights", weights)
+        object.__setattr__(self, "_csr", sp.csr_array(
+            (weights.ravel(), (np.repeat(np.arange(len(index)), index.shape[1]), index.ravel())),
+            shape=(len(index), self.num_source)))
+
+    # ----- constructors -------------------------------------------------------------------
+
+    @classmethod
+    def from_mhr(
+        cls,
+        mapping_npz: str | Path,
+        mhr_mesh_ply: str | Path | None = None,
+        *,
+        num_source: int = MHR_NUM_VERTICES,
+    ) -> TopologyBridge:
+        """The MHR -> SMPL bridge from the MHR repository's conversion assets.
+
+        Args:
+            mapping_npz: ``mhr2smpl_mapping.npz``: ``triangle_ids`` [T] (MHR faces) +
+                ``baryc_coords`` [T, 3]; or the variant with ``mhr_vert_ids`` [T, 3] +
+                ``baryc_coords``, which needs no mesh.
+            mhr_mesh_ply: ``mhr_face_mask.ply`` (the MHR LOD1 mesh whose faces
+                ``triangle_ids`` index); required with ``triangle_ids``.
+            num_source: MHR vertex count (18439).
+
+        Raises:
+            BridgeAssetsMissing: a file is absent (the message says where to get it).
+            BridgeError: missing keys, wrong shapes, indices out of range (names file, key, value).
+        """
+        mapping_npz = Path(mapping_npz)
+        m = _load_npz(mapping_npz)
+        where = str(mapping_npz)
+        if "baryc_coords" not in m:
+            raise BridgeError(f"{where}: key 'baryc_coords' missing; it has {sorted(m)}")
+        w = m["baryc_coords"]
+        if w.ndim != 2 or w.shape[1] != 3:
+            raise BridgeError(f"{where}: key 'baryc_coords': expected shape [T, 3], got {list(w.shape)}")
+        if "mhr_vert_ids" in m:
+            index = m["mhr_vert_ids"]
+            key = "mhr_vert_ids"
+            if index.shape != w.shape:
+                raise BridgeError(f"{where}: key 'mhr_vert_ids': expected shape {list(w.shape)}, got {list(index.shape)}")
+        elif "triangle_ids" in m:
+            if mhr_mesh_ply is None:
+                raise BridgeAssetsMissing(f"{where} holds triangle_ids, which index the MHR mesh faces: pass the "
+                                          f"mesh file too; {MHR_ASSETS_HINT}")
+            _, faces = read_mesh_faces(mhr_mesh_ply, num_vertices=num_source)
+            tri = m["triangle_ids"]
+            key = "triangle_ids"
+            if tri.shape != (len(w),) or not np.issubdtype(tri.dtype, np.integer):
+                raise BridgeError(f"{where}: key 'triangle_ids': expected [{len(w)}] integers, got "
+                                  f"{list(tri.shape)} {tri.dtype}")
+            bad = (tri < 0) | (tri >= len(faces))
+            if bad.any():
+                raise BridgeError(f"{where}: key 'triangle_ids': value {int(tri[bad][0])} (target vertex "
+                                  f"{int(np.flatnonzero(bad)[0])}) out of range of the {len(faces)} faces of {mhr_mesh_ply}")
+            index = faces[tri]
+        else:
+            raise BridgeError(f"{where}: expected key 'triangle_ids' or 'mhr_vert_ids', it has {sorted(m)}")
+        if not np.issubdtype(index.dtype, np.integer):
+            raise BridgeError(f"{where}: key '{key}': expected integers, got {index.dtype}")
+        bad = (index < 0) | (index >= num_source)
+        if bad.any():
+            raise BridgeError(f"{where}: key '{key}': vertex index {int(index[bad][0])} out of range [0, {num_source})")
+        if not np.all(np.isfinite(w)):
+            raise BridgeError(f"{where}: key 'baryc_coords' holds NaN or inf")
+        return cls(index, w, num_source, name=f"mhr:{mapping_npz.name}")
+
+    @classmethod
+    def from_sparse(cls, matrix: Any, name: str = "sparse") -> TopologyBridge:
+        """A bridge from any ``[T, S]`` matrix (scipy sparse, torch sparse or dense array).
+
+        Rows with fewer non-zeros than the fullest one are padded with zero weights.
+        """
+        if isinstance(matrix, torch.Tensor):
+            matrix = matrix.to_dense().cpu().numpy() if matrix.layout != torch.strided else matrix.cpu().numpy()
+        csr = sp.csr_array(matrix)
+        csr.sum_duplicates()
+        csr.eliminate_zeros()
+        counts = np.diff(csr.indptr)
+        k = max(int(counts.max(initial=0)), 1)
+        T, S = csr.shape
+        index = np.zeros((T, k), np.int64)
+        weights = np.zeros((T, k), np.float64)
+        slot = np.arange(csr.nnz) - np.repeat(csr.indptr[:-1], counts)
+        rows = np.repeat(np.arange(T), counts)
+        index[rows, slot] = csr.indices
+        weights[rows, slot] = csr.data
+        return cls(index, weights, S, name=name)
+
+    @classmethod
+    def identity(cls, n: int) -> TopologyBridge:
+        """The bridge for a source already in the body model's topology (the stand-in path)."""
+        return cls(np.arange(n, dtype=np.int64)[:, None], np.ones((n, 1)), n, name=f"identity:{n}")
+
+    # ----- properties ---------------------------------------------------------------------
+
+    @property
+    def num_target(self) -> int:
+        return int(self.index.shape[0])
+
+    @property
+    def is_identity(self) -> bool:
+        return (self.index.shape[1] == 1 and self.num_target == self.num_source
+                and np.array_equal(self.index[:, 0], np.arange(self.num_source)) and np.all(self.weights == 1))
+
+    def matrix(self) -> sp.csr_array:
+        """The map as a scipy CSR ``[T, S]`` float64 matrix."""
+        return self._csr.copy()
+
+    def subset(self, targets: np.ndarray) -> TopologyBridge:
+        """The bridge restricted to some target vertices (e.g. the network's subsample), in that order.
+
+        Bridging only the vertices a consumer reads is proportionally cheaper.
+        """
+        targets = np.asarray(targets, dtype=np.int64)
+        if targets.ndim != 1 or (targets.size and (targets.min() < 0 or targets.max() >= self.num_target)):
+            raise BridgeError(f"{self.name}: subset targets must be 1-D indices in [0, {self.num_target})")
+        return TopologyBridge(self.index[targets], self.weights[targets], self.num_source, name=f"{self.name}[subset]")
+
+    # ----- application --------------------------------------------------------------------
+
+    @overload
+    def __call__(self, source: np.ndarray) -> np.ndarray: ...
+    @overload
+    def __call__(self, source: torch.Tensor) -> torch.Tensor: ...
+
+    def __call__(self, source: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+        """Map ``[..., S, C]`` source vertices to ``[..., T, C]`` target vertices (same units, frame, dtype).
+
+        numpy in, numpy out; torch in, torch out (differentiable, on the input's device).
+        """
+        shape = tuple(source.shape)
+        if len(shape) < 2 or shape[-2] != self.num_source:
+            raise BridgeError(f"{self.name}: expected input [..., {self.num_source}, C], got {list(shape)}")
+        if isinstance(source, torch.Tensor):
+            return self._apply_torch(source)
+        return self._apply_numpy(np.asarray(source))
+
+    def _apply_numpy(self, x: np.ndarray) -> np.ndarray:
+        lead, (S, C) = x.shape[:-2], x.shape[-2:]
+        dtype = x.dtype if np.issubdtype(x.dtype, np.floating) else np.float64
+        csr = self._csr if dtype == np.float64 else self._csr.astype(dtype)
+        flat = x.reshape(-1, S, C)
+        out = np.empty((len(flat), self.num_target, C), dtype)
+        for b in range(len(flat)):
+            out[b] = csr @ flat[b]
+        return out.reshape(*lead, self.num_target, C)
+
+    def _torch_tables(
+        self, dtype: torch.dtype, device: torch.device, batch: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        key = (dtype, device, batch)
+        cached = self._torch_cache.get(key)
+        if cached is None:  # first call for this dtype, device and batch size
+            T, k = self.index.shape
+            # One flat index list over all views: view b's sources live at rows b*S .. b*S+S-1.
+            idx = (torch.from_numpy(self.index.copy())[None] + torch.arange(batch)[:, None, None] * self.num_source)
+            w = torch.from_numpy(self.weights.copy()).to(dtype).expand(batch, T, k)
+            offsets = torch.arange(0, batch * T * k + 1, k)
+            cached = (idx.reshape(-1).to(device), w.reshape(-1).contiguous().to(device), offsets.to(device))
+            if len(self._torch_cache) > 16:
+                self._torch_cache.clear()
+            self._torch_cache[key] = cached
+        return cached
+
+    def _apply_torch(self, x: torch.Tensor) -> torch.Tensor:
+        if not x.is_floating_point():
+            x = x.double()
+        shape = x.shape
+        batch = math.prod(shape[:-2])
+        cached = self._torch_cache.get((x.dtype, x.device, batch))
+        idx, w, offsets = cached if cached is not None else self._torch_tables(x.dtype, x.device, batch)
+        out = torch.nn.functional.embedding_bag(
+            idx, x.reshape(-1, shape[-1]), offsets, mode="sum", per_sample_weights=w, include_last_offset=True)
+        return out.view(*shape[:-2], self.num_target, shape[-1])

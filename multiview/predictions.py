@@ -1,0 +1,402 @@
+"""SAM 3D Body predictions: read, validate and write the estimator's per-person dicts.
+
+SAM 3D Body's estimator returns, per image, a list with one dict per detected
+person (``pred_vertices`` [18439, 3], ``pred_cam_t`` [3], ``pred_keypoints_3d``
+[70, 3], ``pred_keypoints_2d`` [70, 2], ``bbox`` [4], ``focal_length``, MHR
+parameters, ...). Users save them as one ``.npz`` per person, as a pickled list
+of dicts per image, or as JSON. :func:`load_prediction` reads all three into
+:class:`View` objects and refuses malformed input with a :class:`PredictionError`
+naming the file, the key and what was expected.
+
+Convention:
+    Camera-frame points are ``pred_vertices + pred_cam_t`` (and
+    ``pred_keypoints_3d + pred_cam_t``): metres, OpenCV camera axes (x right,
+    y down, z forward). A :class:`View` keeps both parts as the estimator wrote
+    them, so writing it back reproduces the file bit for bit; use
+    :attr:`View.vertices_cam` for camera-frame points.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import pickle
+import zipfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fusion_model._checks import check_finite, check_shape
+
+PICKLE_SUFFIXES = (".pkl", ".pickle")
+SUFFIXES = (".npz", ".json", *PICKLE_SUFFIXES)
+
+#: The keys every prediction must have, with their expected shapes.
+REQUIRED_KEYS: dict[str, list[int | str]] = {
+    "pred_vertices": ["N", 3],
+    "pred_cam_t": [3],
+    "pred_keypoints_3d": ["K", 3],
+    "pred_keypoints_2d": ["K", 2],
+    "bbox": [4],
+}
+#: Optional scalar keys mapped to :class:`View` fields.
+SCALAR_KEYS = ("focal_length", "score")
+
+
+class PredictionError(ValueError):
+    """A prediction file or dict that cannot be used: names the file, the key and the reason.
+
+    Attributes:
+        file: the file at fault ('' for an in-memory dict).
+        key: the key at fault ('' when the whole file is unreadable).
+        reason: what was expected and what was found.
+    """
+
+    def __init__(self, file: str | Path, key: str, reason: str) -> None:
+        self.file = str(file)
+        self.key = key
+        self.reason = reason
+        where = self.file or "<dict>"
+        super().__init__(f"{where}: key '{key}': {reason}" if key else f"{where}: {reason}")
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class View:
+    """One person seen by one camera in one image, as SAM 3D Body predicted it.
+
+    Attributes:
+        vertices: ``[N, 3]`` float32 metres, OpenCV camera axes, relative to ``cam_t``
+            (the estimator's ``pred_vertices``; N = 18439 for MHR).
+        cam_t: ``[3]`` float32 metres, the body's translation in the camera frame (``pred_cam_t``).
+        keypoints_3d: ``[K, 3]`` float32 metres, relative to ``cam_t`` (``pred_keypoints_3d``, K = 70).
+        keypoints_2d: ``[K, 2]`` float32 pixels (``pred_keypoints_2d``).
+        bbox: ``[4]`` float32 pixels, ``x1, y1, x2, y2`` (the detector's box).
+        focal_length: pixels, the focal length the estimator assumed, or ``None`` when absent.
+        score: detection score, or ``None`` when the file has none (the estimator writes none).
+        person: index of the person within its image (order of the estimator's list; not an identity).
+        source: where it came from, ``"path"`` or ``"path[person]"``.
+        extra: the remaining numeric keys (``global_rot``, ``body_pose_params``, ...): floats as
+            float32, integers as int64, booleans as bool.
+    """
+
+    vertices: np.ndarray  # [N, 3] m, relative to cam_t
+    cam_t: np.ndarray  # [3] m, camera frame
+    keypoints_3d: np.ndarray  # [K, 3] m, relative to cam_t
+    keypoints_2d: np.ndarray  # [K, 2] px
+    bbox: np.ndarray  # [4] px xyxy
+    focal_length: float | None = None
+    score: float | None = None
+    person: int = 0
+    source: str = ""
+    extra: Mapping[str, np.ndarray] = field(default_factory=dict)
+
+    @cached_property
+    def vertices_cam(self) -> np.ndarray:
+        """``[N, 3]`` float32 metres, camera frame (OpenCV axes): ``vertices + cam_t``."""
+        return _frozen(self.vertices + self.cam_t)
+
+    @cached_property
+    def keypoints_3d_cam(self) -> np.ndarray:
+        """``[K, 3]`` float32 metres, camera frame (OpenCV axes): ``keypoints_3d + cam_t``."""
+        return _frozen(self.keypoints_3d + self.cam_t)
+
+    @property
+    def num_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def num_keypoints(self) -> int:
+        return int(self.keypoints_3d.shape[0])
+
+    def to_dict(self) -> dict[str, np.ndarray]:
+        """The estimator's dict for this person (the inverse of :func:`view_from_dict`)."""
+        out: dict[str, np.ndarray] = {
+            "pred_vertices": self.vertices,
+            "pred_cam_t": self.cam_t,
+            "pred_keypoints_3d": self.keypoints_3d,
+            "pred_keypoints_2d": self.keypoints_2d,
+            "bbox": self.bbox,
+        }
+        if self.focal_length is not None:
+            out["focal_length"] = np.float64(self.focal_length)
+        if self.score is not None:
+            out["score"] = np.float64(self.score)
+        out.update(self.extra)
+        return out
+
+
+def _array(value: Any, file: str, key: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value)
+    except (ValueError, TypeError) as exc:  # ragged JSON lists, odd objects
+        raise PredictionError(file, key, f"expected an array of numbers ({exc})") from None
+    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
+        raise PredictionError(file, key, f"expected an array of numbers, got dtype {arr.dtype}")
+    return arr
+
+
+def _checked(value: Any, file: str, key: str, spec: Sequence[int | str], sizes: dict[str, int]) -> np.ndarray:
+    arr = _array(value, file, key)
+    try:
+        check_shape(arr, spec, key)
+        check_finite(arr, key)
+    except ValueError as exc:
+        raise PredictionError(file, key, str(exc).removeprefix(f"{key}: ")) from None
+    for s, n in zip(spec, arr.shape):
+        if isinstance(s, str) and sizes.setdefault(s, n) != n:
+            raise PredictionError(file, key, f"expected {sizes[s]} rows ({s}) like the other keys, got {n}")
+    return _frozen(np.array(arr, dtype=np.float32))
+
+
+def _scalar(value: Any, file: str, key: str) -> float:
+    arr = _array(value, file, key).astype(np.float64).reshape(-1)
+    # focal_length may come as a scalar, [1], or [fx, fy] with fx == fy.
+    if arr.size == 0 or arr.size > 2 or (arr.size == 2 and not np.isclose(arr[0], arr[1], rtol=1e-6)):
+        raise PredictionError(file, key, f"expected one number, got {arr.tolist()}")
+    if not np.all(np.isfinite(arr)):
+        raise PredictionError(file, key, f"expected a finite number, got {arr.tolist()}")
+    return float(arr[0])
+
+
+def view_from_dict(
+    d: Mapping[str, Any],
+    *,
+    person: int = 0,
+    source: str | Path = "",
+    num_vertices: int | None = None,
+    num_keypoints: int | None = None,
+) -> View:
+    """Validate one of the estimator's per-person dicts and return it as a :class:`View`.
+
+    Args:
+        d: the dict (numpy arrays, or nested lists of numbers as read from JSON).
+            ``None`` values (the estimator's ``mask`` when it ran without masks) count as absent.
+        person: index of the person within its image.
+        source: file the dict came from, used in errors and :attr:`View.source`.
+        num_vertices: expected vertex count (18439 for MHR), or ``None`` for any.
+        num_keypoints: expected keypoint count (70 for MHR70), or ``None`` for any.
+
+    Raises:
+        PredictionError: a missing key, a wrong shape, NaN/inf, a non-numeric value, or
+            a box whose corners are not ordered ``x1 <= x2, y1 <= y2``.
+    """
+    file = str(source)
+    if not isinstance(d, Mapping):
+        raise PredictionError(file, "", f"person {person}: expected a dict of arrays, got {type(d).__name__}")
+    d = {k: v for k, v in d.items() if v is not None}
+    missing = [k for k in REQUIRED_KEYS if k not in d]
+    if missing:
+        raise PredictionError(file, missing[0], f"missing (person {person}); a prediction needs {list(REQUIRED_KEYS)}")
+    sizes: dict[str, int] = {}
+    if num_vertices is not None:
+        sizes["N"] = num_vertices
+    if num_keypoints is not None:
+        sizes["K"] = num_keypoints
+    core = {k: _checked(d[k], file, k, spec, sizes) for k, spec in REQUIRED_KEYS.items()}
+    x1, y1, x2, y2 = (float(v) for v in core["bbox"])
+    if x2 < x1 or y2 < y1:
+        raise PredictionError(file, "bbox", f"expected x1 <= x2 and y1 <= y2 (xyxy pixels), got {[x1, y1, x2, y2]}")
+    scalars = {k: _scalar(d[k], file, k) if k in d else None for k in SCALAR_KEYS}
+    extra = {}
+    for k, v in d.items():
+        if k in REQUIRED_KEYS or k in SCALAR_KEYS:
+            continue
+        if not isinstance(k, str):
+            raise PredictionError(file, repr(k), "expected string keys")
+        arr = _array(v, file, k)
+        # One dtype per kind, so every file format round-trips a view exactly.
+        kind = np.float32 if np.issubdtype(arr.dtype, np.floating) else np.int64 if arr.dtype != bool else bool
+        extra[k] = _frozen(np.array(arr, dtype=kind))
+    return View(
+        vertices=core["pred_vertices"],
+        cam_t=core["pred_cam_t"],
+        keypoints_3d=core["pred_keypoints_3d"],
+        keypoints_2d=core["pred_keypoints_2d"],
+        bbox=core["bbox"],
+        focal_length=scalars["focal_length"],
+        score=scalars["score"],
+        person=person,
+        source=f"{file}[{person}]" if file else f"[{person}]",
+        extra=extra,
+    )
+
+
+class _RefusedClass(pickle.UnpicklingError):
+    pass
+
+
+class _SafeUnpickler(pickle.Unpickler):
+    """Rebuilds plain containers and numpy arrays only; any other class is refused.
+
+    Pickles run code while loading; a prediction file from elsewhere must not.
+    """
+
+    ALLOWED = frozenset({
+        ("collections", "OrderedDict"),
+        ("numpy", "ndarray"),
+        ("numpy", "dtype"),
+        *((mod, name) for mod in ("numpy.core.multiarray", "numpy._core.multiarray")
+          for name in ("_reconstruct", "scalar")),
+        *((mod, "_frombuffer") for mod in ("numpy.core.numeric", "numpy._core.numeric")),
+        *(("numpy", t) for t in ("float16", "float32", "float64", "int8", "int16", "int32", "int64",
+                                 "uint8", "uint16", "uint32", "uint64", "bool_")),
+        *(("numpy.dtypes", f"{t}DType") for t in ("Float16", "Float32", "Float64", "Int8", "Int16", "Int32",
+                                                    "Int64", "UInt8", "UInt16", "UInt32", "UInt64", "Bool")),
+    })
+
+    def find_class(self, module: str, name: str) -> Any:
+        if (module, name) not in self.ALLOWED:
+            hint = " (convert torch tensors with .cpu().numpy() before pickling)" if module.startswith("torch") else ""
+            raise _RefusedClass(
+                f"refusing to load '{module}.{name}': prediction pickles may hold only lists, dicts, "
+                f"numbers and numpy arrays{hint}")
+        return super().find_class(module, name)
+
+
+def _persons(obj: Any, file: str) -> list[Any]:
+    if isinstance(obj, Mapping):
+        return [obj]
+    if isinstance(obj, (list, tuple)):
+        return list(obj)
+    raise PredictionError(file, "", f"expected a dict (one person) or a list of dicts, got {type(obj).__name__}")
+
+
+def _read_npz(path: Path) -> list[dict[str, np.ndarray]]:
+    file = str(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
+        raise PredictionError(file, "", f"not a readable .npz (truncated or corrupt?): {exc}") from None
+    if "pred_vertices" in arrays and np.ndim(arrays["pred_vertices"]) == 3:
+        # Several persons stacked along a leading axis: every key is [P, ...].
+        n = arrays["pred_vertices"].shape[0]
+        for k, v in arrays.items():
+            if np.ndim(v) == 0 or v.shape[0] != n:
+                raise PredictionError(file, k, f"expected a leading person axis of {n} like pred_vertices, "
+                                               f"got shape {list(np.shape(v))}")
+        return [{k: v[p] for k, v in arrays.items()} for p in range(n)]
+    return [arrays]
+
+
+def read_prediction_dicts(path: str | Path) -> list[dict[str, Any]]:
+    """The raw per-person dicts in a ``.npz``, ``.pkl``/``.pickle`` or ``.json`` prediction file.
+
+    Raises:
+        FileNotFoundError: no such file.
+        PredictionError: empty, truncated or unparsable file, or a pickle naming a class
+            other than plain containers and numpy arrays.
+    """
+    path = Path(path)
+    file = str(path)
+    suffix = path.suffix.lower()
+    if suffix not in SUFFIXES:
+        raise PredictionError(file, "", f"unknown prediction file type '{suffix}'; expected one of {SUFFIXES}")
+    if not path.is_file():
+        raise FileNotFoundError(f"{file}: no such prediction file")
+    if path.stat().st_size == 0:
+        raise PredictionError(file, "", "empty file")
+    if suffix == ".npz":
+        return _read_npz(path)
+    data = path.read_bytes()
+    if suffix == ".json":
+        try:
+            obj = json.loads(data)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise PredictionError(file, "", f"not valid JSON (truncated?): {exc}") from None
+    else:
+        try:
+            obj = _SafeUnpickler(io.BytesIO(data)).load()
+        except _RefusedClass as exc:
+            raise PredictionError(file, "", str(exc)) from None
+        except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError) as exc:
+            raise PredictionError(file, "", f"not a readable pickle (truncated or corrupt?): {exc!r}") from None
+    return _persons(obj, file)
+
+
+def load_prediction(
+    path: str | Path, *, num_vertices: int | None = None, num_keypoints: int | None = None
+) -> list[View]:
+    """Read one prediction file: every person in it as a validated :class:`View`.
+
+    Accepted files: ``.npz`` with the estimator's keys (one person; or several, every
+    key stacked along a leading person axis), ``.pkl``/``.pickle`` holding the
+    estimator's list of dicts (or one dict; loaded with a restricted unpickler), and
+    ``.json`` holding the same as lists of numbers.
+
+    Args:
+        path: the file.
+        num_vertices: expected vertex count per person (18439 for MHR), ``None`` for any.
+        num_keypoints: expected keypoint count per person (70 for MHR70), ``None`` for any.
+
+    Returns:
+        One :class:`View` per person, in the file's order (may be empty: nobody detected).
+
+    Raises:
+        FileNotFoundError: no such file.
+        PredictionError: see :func:`read_prediction_dicts` and :func:`view_from_dict`.
+
+    Example:
+        >>> views = load_prediction("../shared/mhr/img_subj00.npz")  # doctest: +SKIP
+        >>> views[0].vertices_cam.shape
+        (18439, 3)
+    """
+    return [view_from_dict(d, person=p, source=path, num_vertices=num_vertices, num_keypoints=num_keypoints)
+            for p, d in enumerate(read_prediction_dicts(path))]
+
+
+def _jsonable(v: np.ndarray) -> Any:
+    return v.tolist()
+
+
+def save_prediction(views: Sequence[View], path: str | Path) -> Path:
+    """Write views as one prediction file that :func:`load_prediction` reads back identically.
+
+    ``.pkl``/``.pickle``: the estimator's list of dicts. ``.json``: the same as lists of
+    numbers (float32 values survive the round trip exactly). ``.npz``: one person as
+    plain keys; several (or none) stacked along a leading person axis, which needs the
+    same keys and shapes for every person.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    dicts = [v.to_dict() for v in views]
+    if suffix == ".npz":
+        if len(dicts) == 1:
+            arrays = dicts[0]
+        elif not dicts:
+            arrays = {"pred_vertices": np.zeros((0, 0, 3), np.float32)}
+        else:
+            keys = list(dicts[0])
+            for p, d in enumerate(dicts[1:], 1):
+                if list(d) != keys or any(d[k].shape != dicts[0][k].shape for k in keys):
+                    raise PredictionError(path, "", f"person {p} has different keys or shapes than person 0; "
+                                                    "write one .npz per person or use .pkl/.json")
+            arrays = {k: np.stack([d[k] for d in dicts]) for k in keys}
+        with open(path, "wb") as f:
+            np.savez(f, **arrays)
+    elif suffix == ".json":
+        path.write_text(json.dumps([{k: _jsonable(np.asarray(v)) for k, v in d.items()} for d in dicts]))
+    elif suffix in PICKLE_SUFFIXES:
+        with open(path, "wb") as f:
+            pickle.dump([{k: np.asarray(v) for k, v in d.items()} for d in dicts], f, protocol=4)
+    else:
+        raise PredictionError(path, "", f"unknown prediction file type '{suffix}'; expected one of {SUFFIXES}")
+    return path
+
+
+def views_equal(a: View, b: View) -> bool:
+    """True when two views hold bit-identical arrays and equal metadata (``source`` aside)."""
+    arrays = ("vertices", "cam_t", "keypoints_3d", "keypoints_2d", "bbox")
+    return (a.focal_length == b.focal_length and a.score == b.score and a.person == b.person
+            and all(np.array_equal(getattr(a, k), getattr(b, k)) for k in arrays)
+            and a.extra.keys() == b.extra.keys()
+            and all(a.extra[k].dtype == b.extra[k].dtype and np.array_equal(a.extra[k], b.extra[k]) for k in a.extra))
