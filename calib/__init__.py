@@ -8,3 +8,5 @@ from calib.camera import Camera as Camera
 from calib.rig import Rig as Rig
 from calib.io import load_rig as load_rig
 from calib.io import save_rig as save_rig
+from calib.triangulate import Triangulation as Triangulation
+from calib.triangulate import triangulate as triangulate

@@ -17,6 +17,7 @@ import numpy as np
 
 CAMERA_MODELS = ("pinhole", "fisheye")
 _PINHOLE_DIST_SIZES = (0, 4, 5, 8, 12, 14)
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
 
 
 class CalibrationError(ValueError):
@@ -162,9 +163,10 @@ class Camera:
         """``(N, 2)`` distorted pixels -> ``(N, 2)`` normalised image coordinates (z = 1 plane)."""
         px = np.ascontiguousarray(np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2))
         if self.model == "fisheye":
-            xy = cv2.fisheye.undistortPoints(px, self.K, self._dist4())
+            xy = cv2.fisheye.undistortPoints(px, self.K, self._dist4(), criteria=_UNDISTORT_CRITERIA)
         else:
-            xy = cv2.undistortPoints(px, self.K, self.dist)
+            # OpenCV's default 5 fixed-point iterations leave ~1e-6 of error; iterate to convergence.
+            xy = cv2.undistortPoints(px, self.K, self.dist, None, None, None, _UNDISTORT_CRITERIA)
         return xy.reshape(-1, 2)
 
     def unproject(self, pixels: np.ndarray, depth: np.ndarray | float = 1.0) -> np.ndarray:
