@@ -115,7 +115,7 @@ def test_toggles_hide_layers_and_cameras(app: InspectionApp) -> None:
 def test_recording_round_trips_to_bytes_and_html(app: InspectionApp, tmp_path) -> None:
     rec = app.record(tmp_path / "out.viser")
     html = app.record(tmp_path / "out.html")
-    assert rec.stat().st_size > 1000
+    assert rec.stat().st_size > 1000 and (tmp_path / "index.html").is_file()
     assert "__VISER_EMBED_DATA__" in html.read_text()
 
 

@@ -32,11 +32,17 @@ def run(args: argparse.Namespace) -> int:
     content = content_from_paths(args.target, rig=args.rig, body=args.body)
     app = InspectionApp(content, host=args.host, port=args.port, frame=args.frame)
     if args.record or args.html:
-        for out in (args.record, args.html):
-            if out:
-                print(f"wrote {app.record(out)}")
-        app.stop()
-        print("serve it over HTTP to play it back: see docs/viewer.md")
+        try:
+            if args.record:
+                rec = app.record(args.record)
+                print(f"wrote {rec}; play it back with:\n  cd {rec.parent} && python -m http.server 8000\n"
+                      f"  open http://127.0.0.1:8000/index.html?playbackPath={rec.name}")
+            if args.html:
+                page = app.record(args.html)
+                print(f"wrote {page}; play it back with:\n  cd {page.parent} && python -m http.server 8000\n"
+                      f"  open http://127.0.0.1:8000/{page.name}")
+        finally:
+            app.stop()
         return 0
     print(f"viewer at {app.url}  (Ctrl-C to stop)", flush=True)
     serve(app)

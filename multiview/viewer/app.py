@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import shutil
 import threading
 import time
 from pathlib import Path
@@ -132,7 +133,11 @@ class InspectionApp:
 
     # -- sharing ------------------------------------------------------------
     def record(self, path: str | Path, *, frames: range | None = None) -> Path:
-        """Write a ``.viser`` recording (``.html`` if the suffix says so) that plays the timeline."""
+        """Write a recording that plays the timeline: ``.html`` self-contained, else ``.viser``.
+
+        A ``.viser`` recording gets viser's client as ``index.html`` beside it; serve the folder
+        over HTTP and open ``index.html?playbackPath=<name>.viser``.
+        """
         path = Path(path)
         frames = frames or range(self.content.num_frames)
         start = self.scene.frame_index
@@ -146,6 +151,10 @@ class InspectionApp:
             path.write_text(serializer.as_html())
         else:
             path.write_bytes(serializer.serialize())
+            # viser's client plays a .viser file given as ?playbackPath=; put one beside it.
+            player = path.parent / "index.html"
+            if not player.exists():
+                shutil.copyfile(Path(viser.__file__).parent / "client" / "build" / "index.html", player)
         return path
 
     def stop(self) -> None:
