@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 _COMMANDS: tuple[str, ...] = (
     "bench",
+    "body",
     "view",
 )
 
