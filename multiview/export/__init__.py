@@ -1,0 +1,57 @@
+"""Exports of a reconstruction result: AMASS ``.npz``, BVH, CSV/JSON joints, animated GLB.
+
+:func:`export_result` picks the writer by format name; every writer returns the paths it
+wrote. Formats that pose a skeleton or a mesh (``amass``, ``bvh``, ``glb``) need the body
+model the result was made with; the joints formats (``csv``, ``json``) do not.
+See each module for the frame and units it writes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from fusion_model.body import BodyModel
+from multiview.export.amass import AmassMotion as AmassMotion
+from multiview.export.amass import read_amass as read_amass
+from multiview.export.amass import write_amass as write_amass
+from multiview.export.bvh import write_bvh as write_bvh
+from multiview.export.gltf import write_glb as write_glb
+from multiview.export.tabular import write_csv as write_csv
+from multiview.export.tabular import write_json as write_json
+from multiview.result import Result
+
+FORMATS: dict[str, str] = {"amass": ".npz", "bvh": ".bvh", "csv": ".csv", "json": ".json", "glb": ".glb"}
+"""Format name -> file suffix."""
+
+NEEDS_BODY = ("amass", "bvh", "glb")
+
+
+def export_result(result: Result, fmt: str, out: str | Path, body_model: BodyModel | None = None,
+                  *, frame: str | None = None) -> list[Path]:
+    """Write ``result`` as ``fmt`` to ``out``; returns the files written.
+
+    Args:
+        result: the reconstruction.
+        fmt: one of :data:`FORMATS`.
+        out: output file (one person, one run) or the stem for several (``_person{id}``).
+        body_model: the body model the result was made with (its fingerprint is checked);
+            required for ``amass``, ``bvh`` and ``glb``.
+        frame: ``"z-up"`` or ``"y-up"`` for ``amass`` (default z-up) and ``bvh`` (default y-up).
+    """
+    if fmt not in FORMATS:
+        raise ValueError(f"export format must be one of {sorted(FORMATS)}, got '{fmt}'")
+    if fmt in NEEDS_BODY:
+        if body_model is None:
+            raise ValueError(f"export to {fmt} needs the body model the result was made with ({result.body_model})")
+        if result.body_fingerprint and body_model.fingerprint != result.body_fingerprint:
+            raise ValueError(
+                f"the result was made with body model {result.body_model} ({result.body_fingerprint}); "
+                f"the body model given ({body_model.kind}, {body_model.fingerprint}) differs"
+            )
+    if fmt == "amass":
+        return write_amass(result, out, body_model, frame=frame or "z-up")
+    if fmt == "bvh":
+        return write_bvh(result, out, body_model, frame=frame or "y-up")
+    if fmt == "glb":
+        return write_glb(result, out, body_model)
+    return write_csv(result, out) if fmt == "csv" else write_json(result, out)
