@@ -10,3 +10,7 @@ from calib.io import load_rig as load_rig
 from calib.io import save_rig as save_rig
 from calib.triangulate import Triangulation as Triangulation
 from calib.triangulate import triangulate as triangulate
+from calib.world import estimate_gravity as estimate_gravity
+from calib.world import world_from_camera as world_from_camera
+from calib.world import world_from_floor_board as world_from_floor_board
+from calib.world import world_from_gravity as world_from_gravity
