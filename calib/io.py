@@ -22,9 +22,9 @@ _FORMAT_MODULES = ("mvfuse_toml", "caliscope", "pose2sim", "anipose", "easymocap
 
 # File names that name a format when saving without ``fmt`` (checked before the extension).
 _NAME_HINTS = (
-    ("calib", "pose2sim"),          # Calib.toml, Calib_scene.toml
     ("calibration", "anipose"),     # calibration.toml
     ("camera_array", "caliscope"),  # camera_array.toml
+    ("calib", "pose2sim"),          # Calib.toml, Calib_scene.toml
 )
 _DEFAULT_BY_SUFFIX = {".toml": "mvfuse", ".json": "fastsam3d", ".yml": "easymocap"}
 
@@ -89,7 +89,7 @@ def load_rig(path: str | Path, fmt: str | None = None) -> Rig:
 def _format_for_output(path: Path) -> RigFormat:
     stem, suffix = path.stem.lower(), path.suffix.lower()
     for prefix, name in _NAME_HINTS:
-        if suffix == ".toml" and stem.startswith(prefix):
+        if suffix == ".toml" and (stem == prefix if name == "anipose" else stem.startswith(prefix)):
             return get_format(name)
     if suffix in _DEFAULT_BY_SUFFIX:
         return get_format(_DEFAULT_BY_SUFFIX[suffix])
