@@ -1,0 +1,264 @@
+"""``BodyModel``: a stateless torch module around :mod:`fusion_model.body.lbs`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+from torch import nn
+
+from fusion_model.body.arrays import NUM_POSE_BASIS, BodyArrays
+from fusion_model.body.fingerprint import body_fingerprint
+from fusion_model.body.lbs import KinematicTree, _constants, _rigid_transforms, _skin
+from fusion_model.rotations import axis_angle_to_matrix, rot6d_to_matrix
+from fusion_model.skeleton import NUM_BODY_JOINTS, NUM_JOINTS
+
+__all__ = ["BodyModel", "BodyOutput", "Rotation"]
+
+Rotation = Literal["matrix", "axis_angle", "rot6d"]
+_ROT_SIZE = {"axis_angle": 3, "rot6d": 6}
+
+
+@dataclass(frozen=True)
+class BodyOutput:
+    """A posed body. Frame: the model's canonical frame rotated by ``global_orient`` (world
+    frame when ``global_orient`` is world-from-body, see docs/conventions.md), plus ``transl``.
+
+    Attributes:
+        vertices: ``[*, V, 3]`` metres, or ``None`` when not asked for.
+        joints: ``[*, 24, 3]`` metres, SMPL's joint order.
+    """
+
+    vertices: torch.Tensor | None  # [*, V, 3]
+    joints: torch.Tensor  # [*, 24, 3]
+
+
+class BodyModel(nn.Module):
+    """An SMPL-format body model: pose and shape in, vertices and joints out.
+
+    Holds only the model's arrays as buffers (not saved in ``state_dict``; a
+    checkpoint records :attr:`fingerprint` instead) and no pose or shape.
+    Build it with :func:`fusion_model.load_body_model`. Move or cast it with
+    ``.to(device)`` / ``.to(torch.float64)``; inputs must share its dtype.
+
+    Attributes:
+        faces: ``[F, 3]`` int64 numpy array of vertex indices.
+        num_vertices, num_betas: ``V`` and the number of shape directions ``S``.
+        parents: the 24 parent ids (-1 for the root).
+        kind: ``"smpl"``, ``"mvfuse-standin"`` or ``"npz"``.
+        fingerprint: 16 hex digits identifying the arrays (see :func:`body_fingerprint`).
+        source, description: where the model came from, and its stored description.
+        v_template: buffer ``[V, 3]``, rest vertices, metres.
+        J_regressor: buffer ``[24, V]``, dense; rest joints are ``J_regressor @ vertices``.
+        weights: buffer ``[V, 24]`` skinning weights.
+    """
+
+    v_template: torch.Tensor
+    J_regressor: torch.Tensor
+    weights: torch.Tensor
+
+    def __init__(
+        self, arrays: BodyArrays, *, dtype: torch.dtype = torch.float32, device: torch.device | str | None = None
+    ) -> None:
+        super().__init__()
+        if dtype not in (torch.float32, torch.float64):
+            raise ValueError(f"dtype: expected torch.float32 or torch.float64, got {dtype}")
+        self.faces: np.ndarray = arrays.faces
+        self.num_vertices = arrays.num_vertices
+        self.num_betas = arrays.num_betas
+        self.parents = arrays.parents
+        self.kind = arrays.kind
+        self.source = arrays.source
+        self.description = arrays.description
+        self.fingerprint = body_fingerprint(arrays)
+        self._tree = KinematicTree.from_parents(arrays.parents)
+
+        V, S = self.num_vertices, self.num_betas
+        # Precomputed in float64, then cast: rest joints are linear in betas, so
+        # J_regressor is applied once here and never to V vertices per call.
+        J_template = arrays.J_regressor @ arrays.v_template  # [24, 3]
+        J_dirs = np.einsum("jv,vks->sjk", arrays.J_regressor, arrays.shapedirs)  # [S, 24, 3]
+        # Homogeneous rest joints: 4th coordinate 1 in the template, 0 in the directions.
+        Jh_template = np.concatenate([J_template, np.ones((NUM_JOINTS, 1))], axis=1)
+        Jh_dirs = np.concatenate([J_dirs, np.zeros((S, NUM_JOINTS, 1))], axis=2)
+        # One blend matrix for shape and pose: rows = S shape directions, then the
+        # 207 correctives negated because the pose feature used is I - R.
+        blend = np.concatenate(
+            [arrays.shapedirs.reshape(V * 3, S).T, -arrays.posedirs.reshape(V * 3, NUM_POSE_BASIS).T], axis=0
+        )
+
+        def buffer(name: str, value: np.ndarray) -> None:
+            self.register_buffer(name, torch.as_tensor(np.ascontiguousarray(value), dtype=dtype), persistent=False)
+
+        buffer("v_template", arrays.v_template)
+        buffer("J_regressor", arrays.J_regressor)
+        buffer("weights", arrays.weights)
+        buffer("_v_template_flat", arrays.v_template.reshape(V * 3))
+        buffer("_blend", blend)  # [S + 207, V*3]
+        buffer("_Jh_template", Jh_template.reshape(NUM_JOINTS * 4))
+        buffer("_Jh_dirs", Jh_dirs.reshape(S, NUM_JOINTS * 4))
+        if device is not None:
+            self.to(device)
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.v_template.dtype
+
+    def extra_repr(self) -> str:
+        return f"kind={self.kind!r}, num_vertices={self.num_vertices}, num_betas={self.num_betas}, fingerprint={self.fingerprint!r}"
+
+    # ------------------------------------------------------------------ inputs
+
+    def _check_dtype(self, x: torch.Tensor, name: str) -> None:
+        if x.dtype != self.v_template.dtype:
+            raise ValueError(
+                f"{name}: dtype {x.dtype} differs from the body model's {self.v_template.dtype}; "
+                f"cast the input or the model (model.to({x.dtype}))"
+            )
+
+    def _rotations(self, global_orient: torch.Tensor, body_pose: torch.Tensor, rotation: str) -> torch.Tensor:
+        """``[*, 24, 3, 3]`` relative rotations from the two pose inputs (formats in :meth:`forward`)."""
+        self._check_dtype(global_orient, "global_orient")
+        self._check_dtype(body_pose, "body_pose")
+        if rotation == "matrix":
+            if global_orient.shape[-2:] != (3, 3):
+                raise ValueError(f"global_orient: expected shape [*, 3, 3] for rotation='matrix', got {list(global_orient.shape)}")
+            lead = global_orient.shape[:-2]
+            root = global_orient.unsqueeze(-3)
+            n = body_pose.shape[-3] if body_pose.dim() >= 3 else -1
+            if body_pose.shape[:-3] != lead or body_pose.shape[-2:] != (3, 3) or n not in (23, 21):
+                raise ValueError(
+                    f"body_pose: expected shape [{', '.join(map(str, lead))}{', ' if lead else ''}23 or 21, 3, 3] "
+                    f"for rotation='matrix', got {list(body_pose.shape)}"
+                )
+            body = body_pose
+        elif rotation in _ROT_SIZE:
+            k = _ROT_SIZE[rotation]
+            if global_orient.shape[-1:] != (k,):
+                raise ValueError(f"global_orient: expected shape [*, {k}] for rotation='{rotation}', got {list(global_orient.shape)}")
+            lead = global_orient.shape[:-1]
+            if body_pose.shape[:-1] == lead and body_pose.shape[-1] in (23 * k, 21 * k):
+                body_pose = body_pose.reshape(lead + (body_pose.shape[-1] // k, k))
+            if body_pose.shape[:-2] != lead or body_pose.shape[-1] != k or body_pose.shape[-2] not in (23, 21):
+                raise ValueError(
+                    f"body_pose: expected shape [*, 23 or 21, {k}] or [*, {23 * k} or {21 * k}] with the batch "
+                    f"shape of global_orient {list(lead)} for rotation='{rotation}', got {list(body_pose.shape)}"
+                )
+            convert = axis_angle_to_matrix if rotation == "axis_angle" else rot6d_to_matrix
+            both = convert(torch.cat([global_orient.unsqueeze(-2), body_pose], dim=-2))
+            root, body = both[..., :1, :, :], both[..., 1:, :, :]
+        else:
+            raise ValueError(f"rotation: expected 'matrix', 'axis_angle' or 'rot6d', got {rotation!r}")
+        parts = [root, body]
+        if body.shape[-3] == NUM_BODY_JOINTS:
+            eye = _constants(body.dtype, body.device)[0]
+            parts.append(eye.expand(lead + (NUM_JOINTS - 1 - NUM_BODY_JOINTS, 3, 3)))
+        return torch.cat(parts, dim=-3).reshape(-1, NUM_JOINTS, 3, 3)
+
+    def _betas(self, betas: torch.Tensor | None, lead: torch.Size, n: int) -> torch.Tensor | None:
+        """``[n, S]`` betas (zero-padded), or ``None`` for the mean shape."""
+        if betas is None:
+            return None
+        self._check_dtype(betas, "betas")
+        S = self.num_betas
+        if betas.dim() == 0 or betas.shape[-1] > S or betas.shape[:-1] not in (lead, torch.Size()):
+            raise ValueError(
+                f"betas: expected shape [{', '.join(map(str, lead))}{', ' if lead else ''}S] or [S] "
+                f"with S <= {S}, got {list(betas.shape)}"
+            )
+        betas = betas.reshape(-1, betas.shape[-1]).expand(n, -1)
+        if betas.shape[-1] < S:
+            betas = torch.cat([betas, betas.new_zeros(n, S - betas.shape[-1])], dim=-1)
+        return betas
+
+    # ----------------------------------------------------------------- forward
+
+    def forward(
+        self,
+        global_orient: torch.Tensor,
+        body_pose: torch.Tensor,
+        betas: torch.Tensor | None = None,
+        transl: torch.Tensor | None = None,
+        *,
+        rotation: Rotation = "matrix",
+        pose_correctives: bool = True,
+        return_vertices: bool = True,
+    ) -> BodyOutput:
+        """Pose and shape the body.
+
+        Args:
+            global_orient: rotation of the root (pelvis) about its rest
+                position, to the output frame from the model's canonical frame:
+                ``[*, 3, 3]`` (``rotation="matrix"``), ``[*, 3]`` axis-angle
+                (radians) or ``[*, 6]`` 6D (first two columns).
+            body_pose: rotations of joints 1..23 relative to their parents,
+                ``[*, 23, 3, 3]`` / ``[*, 23, 3]`` / ``[*, 23, 6]`` (axis-angle and
+                6D also flattened, ``[*, 69]`` / ``[*, 138]``). Giving the 21 body
+                joints 1..21 instead (what the fusion decoder predicts) keeps the
+                hands 22, 23 at identity.
+            betas: ``[*, S']`` or ``[S']`` (one shape for all), ``S' <= num_betas``;
+                the missing coefficients are zero. ``None``: mean shape.
+            transl: ``[*, 3]`` metres, added after the rotation about the root
+                joint (SMPL's convention): root position = ``J_pelvis(betas) + transl``.
+            rotation: the format of both rotation inputs.
+            pose_correctives: apply the pose blend shapes (SMPL does).
+            return_vertices: ``False`` takes the joints-only path (as :meth:`joints`).
+
+        Returns:
+            :class:`BodyOutput` with ``vertices [*, V, 3]`` (or ``None``) and
+            ``joints [*, 24, 3]``, metres.
+        """
+        rot_mats = self._rotations(global_orient, body_pose, rotation)
+        lead = global_orient.shape[:-2] if rotation == "matrix" else global_orient.shape[:-1]
+        n = rot_mats.shape[0]
+        betas_n = self._betas(betas, lead, n)
+        if transl is not None:
+            self._check_dtype(transl, "transl")
+            if transl.shape != lead + (3,):
+                raise ValueError(f"transl: expected shape {list(lead) + [3]}, got {list(transl.shape)}")
+            transl = transl.reshape(n, 1, 3)
+
+        eye = _constants(rot_mats.dtype, rot_mats.device)[0]
+        eye_minus_rot = eye - rot_mats
+        if betas_n is None:
+            rest_joints_h = self._Jh_template.view(1, NUM_JOINTS, 4)
+        else:
+            rest_joints_h = torch.addmm(self._Jh_template, betas_n, self._Jh_dirs).view(n, NUM_JOINTS, 4)
+        transforms, joints = _rigid_transforms(rot_mats, eye_minus_rot, rest_joints_h, self._tree)
+        if transl is not None:
+            joints = joints + transl
+        joints = joints.reshape(lead + (NUM_JOINTS, 3))
+        if not return_vertices:
+            return BodyOutput(vertices=None, joints=joints)
+
+        V, S = self.num_vertices, self.num_betas
+        if pose_correctives:
+            pose_feature = eye_minus_rot[:, 1:].reshape(n, NUM_POSE_BASIS)
+            coeffs = pose_feature if betas_n is None else torch.cat([betas_n, pose_feature], dim=1)
+            blend = self._blend[S:] if betas_n is None else self._blend
+            v_posed = torch.addmm(self._v_template_flat, coeffs, blend).view(n, V, 3)
+        elif betas_n is not None:
+            v_posed = torch.addmm(self._v_template_flat, betas_n, self._blend[:S]).view(n, V, 3)
+        else:
+            v_posed = self.v_template.expand(n, V, 3)
+        vertices = _skin(transforms, v_posed, self.weights)
+        if transl is not None:
+            vertices = vertices + transl
+        return BodyOutput(vertices=vertices.reshape(lead + (V, 3)), joints=joints)
+
+    def joints(
+        self,
+        global_orient: torch.Tensor,
+        body_pose: torch.Tensor,
+        betas: torch.Tensor | None = None,
+        transl: torch.Tensor | None = None,
+        *,
+        rotation: Rotation = "matrix",
+    ) -> torch.Tensor:
+        """Posed joints ``[*, 24, 3]`` (metres) without computing vertices; arguments as in :meth:`forward`.
+
+        Pose correctives move vertices only, so the joints equal ``forward(...).joints``.
+        """
+        return self.forward(global_orient, body_pose, betas, transl, rotation=rotation, return_vertices=False).joints
