@@ -2,3 +2,7 @@
 
 Knows nothing of capture files, sockets or viewers.
 """
+
+from fusion_model.body import BodyModel as BodyModel
+from fusion_model.body import BodyOutput as BodyOutput
+from fusion_model.body import load_body_model as load_body_model
