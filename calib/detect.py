@@ -65,6 +65,16 @@ class Detection:
         return int(self.ids.shape[0])
 
     @property
+    def spans_area(self) -> bool:
+        """Whether the corners span an area of the board (not all on one line): PnP and
+        calibration need that; a partly hidden ChArUco board can leave a single row."""
+        if len(self) < 4:
+            return False
+        centred = self.object_points[:, :2] - self.object_points[:, :2].mean(axis=0)
+        sv = np.linalg.svd(centred, compute_uv=False)
+        return bool(sv[-1] > 1e-6 * max(sv[0], 1e-12))
+
+    @property
     def label(self) -> str:
         """Short human-readable name: file name, plus ``#frame`` for videos."""
         name = Path(self.source).name

@@ -110,11 +110,7 @@ class IntrinsicsResult:
 
 
 def _usable(det: Detection, min_corners: int) -> bool:
-    if len(det) < min_corners:
-        return False
-    # ChArUco corners along one line give no homography: OpenCV would throw on them.
-    centred = det.object_points[:, :2] - det.object_points[:, :2].mean(axis=0)
-    return bool(np.linalg.svd(centred, compute_uv=False)[-1] > 1e-9 * max(1.0, np.abs(centred).max()))
+    return len(det) >= min_corners and det.spans_area
 
 
 def _calibrate_once(obj: list[np.ndarray], img: list[np.ndarray], size: tuple[int, int], fisheye: bool,
