@@ -1,0 +1,288 @@
+"""Fixed-rate ZMQ publisher: samples the fused, filtered bodies at its own clock.
+
+Cameras deliver fused frames at their rate (e.g. 30 fps, irregular under load); the
+robot wants a steady stream (default 50 Hz). The publisher keeps the last fused frames
+in a :class:`PoseBuffer` and, every tick, interpolates the pose at ``now - lag``
+(linear for positions, slerp for rotations). A lag of about one camera period lets
+almost every tick fall between two fused frames; a later tick holds the newest pose
+(never extrapolates).
+
+Freshness, per person: no new fused frame for ``stale_after_s`` marks the held pose
+``stale``; after ``hold_s`` the person is dropped (a message with no people means
+"no person"). The publisher never sends NaN and never waits on the pipeline.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+import zmq
+from scipy.spatial.transform import Rotation
+
+from multiview.teleop import schema
+from multiview.teleop.schema import PersonState, StreamMessage
+from multiview.teleop.sonic import SonicV2Encoder
+from multiview.teleop.stats import RuntimeStats
+
+PROTOCOLS = ("mvfuse", "sonic-v2")
+DEFAULT_ENDPOINT = "tcp://127.0.0.1:5556"
+
+
+@dataclass(frozen=True)
+class FusedSample:
+    """One fused, filtered frame set as the publisher sees it."""
+
+    t_host: float  # s, host monotonic clock: the capture time mapped onto the host
+    timestamp: float  # s, capture clock
+    source_time: float  # s, wall clock: arrival of the newest camera frame behind it
+    people: tuple[PersonState, ...]
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
+    """Slerp of ``(*, 4)`` wxyz quaternions (shortest arc), ``a`` in [0, 1]."""
+    q1 = np.where(np.sum(q0 * q1, axis=-1, keepdims=True) < 0, -q1, q1)
+    r0 = Rotation.from_quat(q0.reshape(-1, 4), scalar_first=True)
+    r1 = Rotation.from_quat(q1.reshape(-1, 4), scalar_first=True)
+    delta = (r0.inv() * r1).as_rotvec()
+    out = (r0 * Rotation.from_rotvec(a * delta)).as_quat(scalar_first=True)
+    return out.reshape(q0.shape)
+
+
+def interpolate_person(p0: PersonState, p1: PersonState, a: float) -> PersonState:
+    """The body a fraction ``a`` of the way from ``p0`` to ``p1`` (flags from the nearer one)."""
+    lerp = lambda x, y: (1.0 - a) * np.asarray(x, float) + a * np.asarray(y, float)  # noqa: E731
+    pose0 = Rotation.from_rotvec(np.asarray(p0.body_pose, float)).as_quat(scalar_first=True)
+    pose1 = Rotation.from_rotvec(np.asarray(p1.body_pose, float)).as_quat(scalar_first=True)
+    near = p0 if a < 0.5 else p1
+    joints = lerp(p0.joints, p1.joints)
+    return replace(
+        near,
+        root_position=joints[0].copy(),
+        root_quat_wxyz=_slerp(np.asarray(p0.root_quat_wxyz, float), np.asarray(p1.root_quat_wxyz, float), a),
+        transl=lerp(p0.transl, p1.transl),
+        joints=joints,
+        body_pose=Rotation.from_quat(_slerp(pose0, pose1, a), scalar_first=True).as_rotvec(),
+        betas=lerp(p0.betas, p1.betas),
+        view_weights=lerp(p0.view_weights, p1.view_weights),
+    )
+
+
+class PoseBuffer:
+    """Thread-safe store of recent :class:`FusedSample` s, queried at arbitrary host times."""
+
+    def __init__(self, stale_after_s: float = 0.15, hold_s: float = 0.5, max_samples: int = 64) -> None:
+        if not 0 < stale_after_s <= hold_s:
+            raise ValueError(f"need 0 < stale_after_s <= hold_s, got {stale_after_s} and {hold_s}")
+        self.stale_after_s = stale_after_s
+        self.hold_s = hold_s
+        self._samples: deque[tuple[FusedSample, float]] = deque(maxlen=max_samples)  # (sample, arrival)
+        self._last_seen: dict[int, tuple[PersonState, float, float]] = {}  # id -> (state, t_host, arrival)
+        self._lock = threading.Lock()
+
+    def push(self, sample: FusedSample, arrival: float | None = None) -> bool:
+        """Add a sample (``arrival``: host monotonic s, default now). Returns False, and keeps
+        the buffer unchanged, if it is not newer than the newest sample (out of order)."""
+        arrival = time.monotonic() if arrival is None else arrival
+        with self._lock:
+            if self._samples and sample.t_host <= self._samples[-1][0].t_host:
+                return False
+            self._samples.append((sample, arrival))
+            for p in sample.people:
+                self._last_seen[p.person_id] = (p, sample.t_host, arrival)
+            return True
+
+    def clear(self) -> None:
+        with self._lock:
+            self._samples.clear()
+            self._last_seen.clear()
+
+    def query(self, t_host: float, now: float | None = None) -> tuple[float, float, tuple[PersonState, ...]] | None:
+        """``(timestamp, source_time, people)`` at host time ``t_host``; ``None`` before any sample.
+
+        ``now`` (host monotonic s, default now) decides staleness from sample arrivals.
+        """
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            if not self._samples:
+                return None
+            samples = list(self._samples)
+            last_seen = dict(self._last_seen)
+        # Drop people not refreshed for hold_s (bounded memory, and "no person" after the hold).
+        gone = [pid for pid, (_, _, arr) in last_seen.items() if now - arr > self.hold_s]
+        if gone:
+            with self._lock:
+                for pid in gone:
+                    if pid in self._last_seen and now - self._last_seen[pid][2] > self.hold_s:
+                        del self._last_seen[pid]
+        times = np.array([s.t_host for s, _ in samples])
+        j = int(np.searchsorted(times, t_host, side="right"))  # samples[j-1].t <= t < samples[j].t
+        if j == 0:
+            s0 = s1 = samples[0][0]
+            a = 0.0
+        elif j == len(samples):
+            s0 = s1 = samples[-1][0]
+            a = 0.0
+        else:
+            s0, s1 = samples[j - 1][0], samples[j][0]
+            a = float((t_host - s0.t_host) / (s1.t_host - s0.t_host))
+        timestamp = (1 - a) * s0.timestamp + a * s1.timestamp
+        source_time = max(s0.source_time, s1.source_time) if a > 0 else s0.source_time
+        by0 = {p.person_id: p for p in s0.people}
+        by1 = {p.person_id: p for p in s1.people}
+        people = []
+        for pid, (held, _, arrival) in sorted(last_seen.items()):
+            if now - arrival > self.hold_s:
+                continue
+            if pid in by0 and pid in by1:
+                p = interpolate_person(by0[pid], by1[pid], a) if s0 is not s1 else by0[pid]
+            elif pid in by1 and a >= 0.5:
+                p = by1[pid]
+            elif pid in by0:
+                p = by0[pid]
+            else:
+                p = held  # not in the bracketing frames: hold the person's newest pose
+            stale = now - arrival > self.stale_after_s or (pid not in by0 and pid not in by1)
+            people.append(replace(p, stale=stale))
+        return timestamp, source_time, tuple(people)
+
+
+Encoder = Callable[[StreamMessage], "list[bytes] | None"]
+
+
+def make_encoder(protocol: str, person: int | None = None) -> Encoder:
+    """Message -> ZMQ frames for ``protocol`` (``mvfuse`` or ``sonic-v2``); ``None`` = send nothing."""
+    if protocol == "mvfuse":
+        return schema.encode
+    if protocol == "sonic-v2":
+        enc = SonicV2Encoder(person)
+
+        def sonic(msg: StreamMessage) -> list[bytes] | None:
+            data = enc.encode(msg.people)
+            return None if data is None else [data]
+
+        return sonic
+    raise ValueError(f"unknown protocol '{protocol}', expected one of {PROTOCOLS}")
+
+
+class StreamPublisher:
+    """A ZMQ PUB socket sending the buffer's pose at a fixed rate from its own thread.
+
+    Args:
+        buffer: where the runtime puts fused frames.
+        endpoint: ZMQ endpoint to bind (default ``tcp://127.0.0.1:5556``, loopback only;
+            ``tcp://127.0.0.1:*`` picks a free port, then read :attr:`endpoint`).
+        rate_hz: publish rate, independent of the cameras.
+        lag_s: the pose sent at host time ``t`` is the one at ``t - lag_s``.
+        protocol: ``mvfuse`` (docs/stream_schema.md) or ``sonic-v2`` (multiview.teleop.sonic).
+        camera_names: view order of ``view_weights``.
+        stats: where send timings and counts go.
+        clock: monotonic clock (s), replaceable in tests.
+    """
+
+    def __init__(self, buffer: PoseBuffer, endpoint: str = DEFAULT_ENDPOINT, rate_hz: float = 50.0,
+                 lag_s: float = 0.04, protocol: str = "mvfuse", camera_names: tuple[str, ...] = (),
+                 stats: RuntimeStats | None = None, person: int | None = None,
+                 context: zmq.Context | None = None) -> None:
+        if rate_hz <= 0 or rate_hz > 2000:
+            raise ValueError(f"rate_hz must be in (0, 2000], got {rate_hz}")
+        if lag_s < 0:
+            raise ValueError(f"lag_s must be >= 0, got {lag_s}")
+        self.buffer = buffer
+        self.endpoint = endpoint
+        self.rate_hz = rate_hz
+        self.lag_s = lag_s
+        self.protocol = protocol
+        self.camera_names = tuple(camera_names)
+        self.stats = stats or RuntimeStats()
+        self._encode = make_encoder(protocol, person)
+        self._ctx = context or zmq.Context.instance()
+        self._sock = self._ctx.socket(zmq.PUB)
+        self._sock.setsockopt(zmq.LINGER, 0)
+        self._sock.setsockopt(zmq.SNDHWM, 200)
+        try:
+            self._sock.bind(endpoint)
+        except zmq.ZMQError as exc:
+            self._sock.close()
+            raise ValueError(f"cannot bind {endpoint!r}: {exc}") from None
+        # The bound address, with the port filled in when asked for ``tcp://127.0.0.1:*``.
+        self.endpoint = self._sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        self.seq = 0
+        self._wall_offset = time.time() - time.monotonic()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def message_at(self, now: float) -> StreamMessage:
+        """The message for host monotonic time ``now`` (exposed for tests and the benchmark)."""
+        got = self.buffer.query(now - self.lag_s, now)
+        wall = now + self._wall_offset
+        if got is None:
+            timestamp, source_time, people = 0.0, wall, ()
+        else:
+            timestamp, source_time, people = got
+        return StreamMessage(seq=self.seq, timestamp=timestamp, publish_time=wall, source_time=source_time,
+                             camera_names=self.camera_names, people=people)
+
+    def publish_once(self, now: float | None = None) -> StreamMessage:
+        """Build and send one message now; returns it."""
+        now = time.monotonic() if now is None else now
+        t0 = time.perf_counter()
+        msg = self.message_at(now)
+        try:
+            frames = self._encode(msg)
+        except ValueError as exc:  # a malformed body must not stop the stream
+            self.stats.faults.report("encode_error", str(exc))
+            msg = replace(msg, people=())
+            frames = self._encode(msg)
+        if frames is not None:
+            try:
+                self._sock.send_multipart(frames, flags=zmq.NOBLOCK, copy=False)
+            except zmq.Again:  # no peer ready: PUB drops rather than waits
+                self.stats.incr("send_dropped")
+        self.seq += 1
+        self.stats.record("publish", (time.perf_counter() - t0) * 1e3)
+        self.stats.incr("published")
+        if not msg.people:
+            self.stats.incr("no_person_messages")
+        elif msg.stale:
+            self.stats.incr("stale_messages")
+        if msg.people:
+            self.stats.record("age_at_publish", (msg.publish_time - msg.source_time) * 1e3)
+        return msg
+
+    def _run(self) -> None:
+        period = 1.0 / self.rate_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now < next_t:
+                if self._stop.wait(next_t - now):
+                    break
+                now = time.monotonic()
+            self.publish_once(now)
+            next_t += period
+            if now - next_t > 5 * period:  # fell far behind (machine suspended?): resync
+                self.stats.faults.report("publish_overrun", f"{(now - next_t) * 1e3:.0f} ms behind schedule")
+                next_t = now + period
+
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError("publisher already started")
+        self._thread = threading.Thread(target=self._run, name="mvfuse-publish", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self._sock.close()
+
+    def __enter__(self) -> "StreamPublisher":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,168 @@
+"""``--protocol sonic-v2``: the SMPL-based ZMQ "protocol v2" of NVIDIA GR00T-WholeBodyControl (SONIC).
+
+A SONIC deployment (``deploy.sh --input-type zmq --zmq-topic pose``) subscribes to it
+unchanged. As SONIC's own publisher (``gear_sonic/utils/teleop/zmq/zmq_planner_sender.py``,
+``pack_pose_message``) builds it, each message is ONE ZMQ frame, the concatenation of
+
+* the topic bytes, ``b"pose"`` (SONIC's SUB socket filters on this prefix);
+* a JSON header padded with NUL bytes to exactly 1280 bytes,
+  ``{"v":2,"endian":"le","count":1,"fields":[...]}``;
+* the arrays' little-endian bytes in header order: ``frame_index`` i64 [1],
+  ``body_quat`` f64 [1, 4], ``smpl_joints`` f64 [1, 24, 3], ``smpl_pose`` f64 [1, 21, 3].
+
+Frames, as SONIC's PICO streamer computes them (``pico_manager_thread_server.py``:
+``smpl_root_ytoz_up`` then ``remove_smpl_base_rot``, then
+``smpl_joints_local = quat_apply(inv(body_quat), joints)``):
+
+* ``body_quat`` (w, x, y, z) is the orientation in the z-up world of the robot-style
+  **body frame**: x forward, y left, z up of the person. It equals the world-frame
+  SMPL root rotation times the inverse of SMPL's base rotation ``(0.5, 0.5, 0.5, 0.5)``:
+  ``R_body = R_root_world @ R_base^T``, with ``R_base`` taking x->y, y->z, z->x.
+* ``smpl_joints``: the 24 SMPL joints relative to the pelvis, expressed in that body
+  frame (metres; the pelvis row is zero, the head has z > 0, the left hip y > 0).
+* ``smpl_pose``: joints 1..21 axis-angle relative to their parents (frame-free).
+* ``frame_index``: increases by one per message.
+
+This package's world-frame root rotation is already SMPL's ``smpl_root_ytoz_up``
+(``WORLD_FROM_SMPL`` is +90 degrees about x, the same rotation), so no other
+change of axes is needed. SONIC v2 has no stale or no-person field: the publisher
+keeps sending the held pose while stale, and sends nothing when no person is
+tracked (SONIC then holds its last pose, as its docs describe for a paused stream).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from multiview.teleop.schema import PersonState
+
+TOPIC = b"pose"
+HEADER_SIZE = 1280
+PROTOCOL_VERSION = 2
+
+_FIELDS = (
+    ("frame_index", "i64", (1,), "<i8"),
+    ("body_quat", "f64", (1, 4), "<f8"),
+    ("smpl_joints", "f64", (1, 24, 3), "<f8"),
+    ("smpl_pose", "f64", (1, 21, 3), "<f8"),
+)
+_HEADER = json.dumps(
+    {"v": PROTOCOL_VERSION, "endian": "le", "count": 1,
+     "fields": [{"name": n, "dtype": d, "shape": list(s)} for n, d, s, _ in _FIELDS]},
+    separators=(",", ":"),
+).encode("utf-8").ljust(HEADER_SIZE, b"\x00")
+_NP_DTYPES = {"f32": "<f4", "f64": "<f8", "i32": "<i4", "i64": "<i8", "u8": "u1", "bool": "?"}
+
+
+class SonicFormatError(ValueError):
+    """A SONIC packed message is malformed (names the header key or field)."""
+
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
+
+
+def _quat_matrix(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+# SONIC's remove_smpl_base_rot multiplies by the conjugate of (0.5, 0.5, 0.5, 0.5). Doing the
+# same quaternion arithmetic here (rather than via matrices) keeps exactly representable
+# orientations exact, bit for bit.
+_BASE_CONJ = np.array([0.5, -0.5, -0.5, -0.5])
+
+
+def sonic_body_quat(root_quat_wxyz: np.ndarray) -> np.ndarray:
+    """``[4]`` world-frame SMPL root orientation (wxyz) -> SONIC ``body_quat`` (wxyz, unit, w >= 0)."""
+    q = np.asarray(root_quat_wxyz, dtype=np.float64)
+    q = _qmul(q / np.linalg.norm(q), _BASE_CONJ)
+    return q if q[0] >= 0 else -q
+
+
+def sonic_fields(person: PersonState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(body_quat [4] wxyz, smpl_joints [24, 3] m body frame, smpl_pose [21, 3])`` of one person."""
+    q = sonic_body_quat(person.root_quat_wxyz)
+    joints = np.asarray(person.joints, dtype=np.float64)
+    local = (joints - joints[0]) @ _quat_matrix(q)  # row-vector form of R_body^T (j - pelvis)
+    return q, local, np.asarray(person.body_pose, dtype=np.float64)
+
+
+def pack_sonic_v2(frame_index: int, body_quat_wxyz: np.ndarray, smpl_joints: np.ndarray,
+                  smpl_pose: np.ndarray) -> bytes:
+    """The one-frame SONIC protocol-v2 message (see module doc) for one body."""
+    arrays = (np.asarray([frame_index]), body_quat_wxyz, smpl_joints, smpl_pose)
+    parts = [TOPIC, _HEADER]
+    for (name, _, shape, dt), a in zip(_FIELDS, arrays):
+        a = np.asarray(a)
+        if a.size != int(np.prod(shape)):
+            raise SonicFormatError(f"'{name}': expected {int(np.prod(shape))} values {list(shape)}, got shape {list(a.shape)}")
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            raise SonicFormatError(f"'{name}': holds NaN or inf (never published)")
+        parts.append(np.ascontiguousarray(a, dtype=dt).reshape(shape).tobytes())
+    return b"".join(parts)
+
+
+class SonicV2Encoder:
+    """Turns stream messages into SONIC v2 frames for one tracked person.
+
+    Keeps ``body_quat`` on one hemisphere from message to message (SONIC interpolates
+    quaternions linearly) and numbers frames consecutively. ``person`` picks whom to
+    send: an id, or ``None`` for the lowest id present.
+    """
+
+    def __init__(self, person: int | None = None) -> None:
+        self.person = person
+        self.frame_index = 0
+        self._last_q: np.ndarray | None = None
+
+    def encode(self, people: tuple[PersonState, ...]) -> bytes | None:
+        """The next frame, or ``None`` when nobody to send is tracked."""
+        chosen = [p for p in people if self.person is None or p.person_id == self.person]
+        if not chosen:
+            return None
+        q, joints, pose = sonic_fields(min(chosen, key=lambda p: p.person_id))
+        if self._last_q is not None and float(q @ self._last_q) < 0:
+            q = -q
+        self._last_q = q
+        data = pack_sonic_v2(self.frame_index, q, joints, pose)
+        self.frame_index += 1
+        return data
+
+
+def decode_sonic(data: bytes, topic: bytes = TOPIC) -> tuple[int, dict[str, np.ndarray]]:
+    """A SONIC packed message -> ``(protocol version, {field name: array})`` (any version, any fields)."""
+    data = bytes(data)
+    if not data.startswith(topic):
+        raise SonicFormatError(f"message does not start with topic {topic!r}")
+    head = data[len(topic):len(topic) + HEADER_SIZE]
+    if len(head) < HEADER_SIZE:
+        raise SonicFormatError(f"message shorter than the {HEADER_SIZE}-byte header")
+    try:
+        h = json.loads(head.split(b"\x00", 1)[0].decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SonicFormatError(f"header is not JSON ({exc})") from None
+    if h.get("endian", "le") != "le":
+        raise SonicFormatError(f"header 'endian' {h.get('endian')!r}: only 'le' is read")
+    out: dict[str, np.ndarray] = {}
+    offset = len(topic) + HEADER_SIZE
+    for f in h.get("fields", []):
+        if f.get("dtype") not in _NP_DTYPES:
+            raise SonicFormatError(f"field '{f.get('name')}': unknown dtype {f.get('dtype')!r}")
+        dt = np.dtype(_NP_DTYPES[f["dtype"]])
+        shape = tuple(int(s) for s in f["shape"])
+        n = int(np.prod(shape))
+        if offset + n * dt.itemsize > len(data):
+            raise SonicFormatError(f"field '{f['name']}': message too short")
+        out[f["name"]] = np.frombuffer(data, dtype=dt, count=n, offset=offset).reshape(shape).copy()
+        offset += n * dt.itemsize
+    if offset != len(data):
+        raise SonicFormatError(f"{len(data) - offset} trailing bytes after the fields")
+    return int(h.get("v", 0)), out

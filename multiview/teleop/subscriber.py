@@ -1,0 +1,98 @@
+"""A client for the teleop stream: ``StreamSubscriber`` connects a ZMQ SUB socket and decodes.
+
+Example:
+    >>> from multiview.teleop.subscriber import StreamSubscriber
+    >>> with StreamSubscriber("tcp://127.0.0.1:5556") as sub:  # doctest: +SKIP
+    ...     got = sub.recv(timeout_s=1.0)
+    ...     if got is not None and got.message.people:
+    ...         print(got.message.people[0].root_position)
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import zmq
+
+from multiview.teleop import schema, sonic
+from multiview.teleop.publisher import PROTOCOLS
+from multiview.teleop.schema import StreamMessage
+
+
+@dataclass(frozen=True)
+class Received:
+    """One received message. ``recv_time``: host wall clock (s) at reception.
+
+    ``message`` is set for the ``mvfuse`` protocol; ``sonic`` (``{field: array}``) for
+    ``sonic-v2``, whose messages carry no times (``latency_ms`` is then ``None``).
+    """
+
+    recv_time: float
+    message: StreamMessage | None = None
+    sonic: dict[str, np.ndarray] | None = None
+
+    @property
+    def latency_ms(self) -> float | None:
+        """Age of the newest camera data behind a message with people (same host clock)."""
+        if self.message is None or not self.message.people:
+            return None
+        return (self.recv_time - self.message.source_time) * 1e3
+
+    def has_nan(self) -> bool:
+        if self.message is not None:
+            return self.message.has_nan()
+        return any(a.dtype.kind == "f" and not np.all(np.isfinite(a)) for a in (self.sonic or {}).values())
+
+
+class StreamSubscriber:
+    """Subscribe to a teleop stream at ``endpoint`` (e.g. ``tcp://127.0.0.1:5556``).
+
+    ``conflate=True`` keeps only the newest ``sonic-v2`` message (single-frame messages
+    only; a robot controller that wants the latest pose). Malformed messages raise
+    :class:`~multiview.teleop.schema.StreamFormatError` / ``SonicFormatError``.
+    """
+
+    def __init__(self, endpoint: str, protocol: str = "mvfuse", conflate: bool = False,
+                 context: zmq.Context | None = None) -> None:
+        if protocol not in PROTOCOLS:
+            raise ValueError(f"unknown protocol '{protocol}', expected one of {PROTOCOLS}")
+        if conflate and protocol == "mvfuse":
+            raise ValueError("conflate works only with single-frame messages (protocol sonic-v2)")
+        self.endpoint = endpoint
+        self.protocol = protocol
+        self._ctx = context or zmq.Context.instance()
+        self._sock = self._ctx.socket(zmq.SUB)
+        self._sock.setsockopt(zmq.LINGER, 0)
+        self._sock.setsockopt(zmq.RCVHWM, 1000)
+        if conflate:
+            self._sock.setsockopt(zmq.CONFLATE, 1)
+        self._sock.setsockopt(zmq.SUBSCRIBE, schema.TOPIC if protocol == "mvfuse" else sonic.TOPIC)
+        try:
+            self._sock.connect(endpoint)
+        except zmq.ZMQError as exc:
+            self._sock.close()
+            raise ValueError(f"cannot connect to {endpoint!r}: {exc}") from None
+
+    def recv(self, timeout_s: float | None = None) -> Received | None:
+        """The next message, or ``None`` if none arrives within ``timeout_s`` (None: wait)."""
+        timeout_ms = None if timeout_s is None else max(0, int(timeout_s * 1e3))
+        if not self._sock.poll(timeout_ms):
+            return None
+        frames = self._sock.recv_multipart()
+        now = time.time()
+        if self.protocol == "mvfuse":
+            return Received(now, message=schema.decode(frames))
+        if len(frames) != 1:
+            raise sonic.SonicFormatError(f"expected one frame per SONIC message, got {len(frames)}")
+        return Received(now, sonic=sonic.decode_sonic(frames[0])[1])
+
+    def close(self) -> None:
+        self._sock.close()
+
+    def __enter__(self) -> "StreamSubscriber":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
