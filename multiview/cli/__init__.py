@@ -16,6 +16,7 @@ _COMMANDS: tuple[str, ...] = (
     "bench",
     "body",
     "capture",
+    "listen",
     "rig",
     "view",
 )
