@@ -273,3 +273,55 @@ def test_real_pose2sim_file_through_every_format(tmp_path: Path, fmt: str) -> No
     X = np.random.default_rng(0).uniform([-1, -1, 0], [1, 1, 2], (50, 3))
     for a, b in zip(rig, back):
         np.testing.assert_allclose(b.project(X), a.project(X), atol=1e-6)
+
+
+def test_colmap_multi_frame_rig_uses_one_frame(tmp_path: Path) -> None:
+    import pycolmap
+    from scipy.spatial.transform import Rotation
+
+    rec = pycolmap.Reconstruction()
+    cams = [pycolmap.Camera(model="PINHOLE", width=640, height=480, params=[500, 500, 320, 240], camera_id=i) for i in (1, 2)]
+    for c in cams:
+        rec.add_camera(c)
+    rig = pycolmap.Rig(rig_id=1)
+    rig.add_ref_sensor(cams[0].sensor_id)
+    R_sr = Rotation.from_rotvec([0, 0.3, 0]).as_matrix()
+    rig.add_sensor(cams[1].sensor_id, pycolmap.Rigid3d(pycolmap.Rotation3d(R_sr), np.array([-0.5, 0, 0])))
+    rec.add_rig(rig)
+    image_id = 1
+    for f in (1, 2):
+        frame = pycolmap.Frame(frame_id=f, rig_id=1,
+                               rig_from_world=pycolmap.Rigid3d(pycolmap.Rotation3d(np.eye(3)), np.array([0, 0, float(f)])))
+        images = []
+        for c in cams:
+            img = pycolmap.Image(name=f"cam{c.camera_id}/{f:06d}.jpg", camera_id=c.camera_id, image_id=image_id, frame_id=f)
+            frame.add_data_id(img.data_id)
+            images.append(img)
+            image_id += 1
+        rec.add_frame(frame)
+        for img in images:
+            rec.add_image(img)
+        rec.register_frame(f)
+    rec.write(str(tmp_path))
+    got = load_rig(tmp_path)
+    assert got.names == ["cam1", "cam2"] and got.metadata["colmap_frame_id"] == "1"
+    np.testing.assert_allclose(got[0].t, [0, 0, 1], atol=1e-12)
+    R, t = got.relative_pose(0, 1)                     # = sensor_from_rig of camera 2
+    np.testing.assert_allclose(R, R_sr, atol=1e-12)
+    np.testing.assert_allclose(t, [-0.5, 0, 0], atol=1e-12)
+
+
+def test_colmap_sequence_without_shared_frames_warns(tmp_path: Path) -> None:
+    import pycolmap
+
+    rec = pycolmap.Reconstruction()
+    for cid in (1, 2):
+        rec.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=640, height=480,
+                                                        params=[500, 500, 320, 240], camera_id=cid))
+    for image_id, (cid, z) in enumerate([(1, 1.0), (2, 2.0), (1, 3.0), (2, 4.0)], start=1):
+        rec.add_image_with_trivial_frame(pycolmap.Image(name=f"c{cid}/{image_id}.png", camera_id=cid, image_id=image_id),
+                                         pycolmap.Rigid3d(pycolmap.Rotation3d(np.eye(3)), np.array([0, 0, z])))
+    rec.write(str(tmp_path))
+    with pytest.warns(UserWarning, match="no frame holds all cameras"):
+        got = load_rig(tmp_path)
+    np.testing.assert_allclose([c.t[2] for c in got], [1.0, 2.0])

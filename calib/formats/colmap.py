@@ -11,8 +11,9 @@ Conventions handled here:
     * Units: COLMAP's are arbitrary; mvfuse reads them as metres.
 
 Reading: each COLMAP camera becomes one rig camera. If every camera has one registered
-image, its pose is used. Otherwise (a multi-frame capture) the registered frame holding
-the most images is used, so that all poses share one world. Names come from the image
+image, its pose is used. Otherwise (a multi-frame capture) the first registered frame
+holding an image of every camera gives all poses, so that they share one instant
+(``metadata["colmap_frame_id"]``); failing that, each camera's first image, with a warning. Names come from the image
 name: its first folder (``cam0/000001.jpg`` -> ``cam0``) or its stem (``cam0.png`` -> ``cam0``).
 Writing: one camera, one trivial rig, one frame and one image (named after the camera)
 per rig camera, no 3D points.
@@ -20,6 +21,7 @@ per rig camera, no 3D points.
 
 from __future__ import annotations
 
+import warnings
 from collections import defaultdict
 from pathlib import Path, PurePosixPath
 
@@ -97,9 +99,14 @@ def read(path: Path) -> Rig:
         for imgs in by_camera.values():
             for img in imgs:
                 per_frame[img.frame_id].append(img)
-        frame_id = max(sorted(per_frame), key=lambda f: len(per_frame[f]))
-        chosen = {img.camera_id: img for img in per_frame[frame_id]}
-        meta["colmap_frame_id"] = str(frame_id)
+        full = [f for f in sorted(per_frame) if {img.camera_id for img in per_frame[f]} == set(by_camera)]
+        if full:
+            chosen = {img.camera_id: img for img in per_frame[full[0]]}
+            meta["colmap_frame_id"] = str(full[0])
+        else:
+            warnings.warn(f"{d}: cameras have several images and no frame holds all cameras; "
+                          "using each camera's first registered image (poses may not share one instant)",
+                          stacklevel=3)
     cams = []
     names_seen: set[str] = set()
     for cid in sorted(chosen):
