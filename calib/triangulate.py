@@ -157,8 +157,9 @@ def triangulate(
     err = _errors(cams, X, px, used)
     if max_reprojection_error is not None:
         for _ in range(V - min_views):
-            worst = np.nanargmax(np.where(used, err, -np.inf), axis=0)
-            worst_err = np.take_along_axis(np.where(used, err, -np.inf), worst[None], axis=0)[0]
+            score = np.where(used & np.isfinite(err), err, -np.inf)
+            worst = np.argmax(score, axis=0)
+            worst_err = np.take_along_axis(score, worst[None], axis=0)[0]
             redo = (worst_err > max_reprojection_error) & (used.sum(axis=0) > min_views)
             if not redo.any():
                 break
