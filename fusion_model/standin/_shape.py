@@ -21,7 +21,7 @@ SHAPE_MEANINGS: tuple[str, ...] = (
     "leg length: knees 2 cm and ankles 4 cm lower per unit",
     "arm length: elbows 1.3 cm and wrists 2.6 cm further out per unit",
     "shoulder width: collars 0.5 cm and shoulders 1.2 cm further out per unit",
-    "hip width: hip joints and legs 1 cm further out per unit",
+    "hip width: pelvis sides and legs 1.8 cm further out per unit",
     "torso length: spine and everything above it up to 1.8 cm higher per unit",
     "head size: head 6% larger per unit",
     "limb thickness: arms and legs 7% thicker per unit",
@@ -92,7 +92,7 @@ def shape_directions(vertices: np.ndarray, binding: Binding) -> np.ndarray:
     dirs.append(lateral([(("elbow",), 0.013), (("wrist", "hand", "fingertip"), 0.026)]))
     dirs.append(lateral([(("collar",), 0.005),
                          (("shoulder", "elbow", "wrist", "hand", "fingertip"), 0.012)]))
-    dirs.append(lateral([(("hip", "knee", "ankle", "foot", "toe", "heel"), 0.010)]))
+    dirs.append(lateral([(("hip", "knee", "ankle", "foot", "toe", "heel"), 0.018)]))
     # 6 torso length
     up = np.array([0.0, 1.0, 0.0])
     upper = [_point(n) for n in ("spine3", "neck", "head", "head_top")]

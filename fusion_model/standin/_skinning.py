@@ -18,12 +18,16 @@ from fusion_model.skeleton import MIRROR, NUM_JOINTS
 from fusion_model.standin._anatomy import POINTS, SEGMENTS
 from fusion_model.standin._mesh import SymmetricMesh
 
-TEMPERATURE = 0.12
+TEMPERATURE = 0.2
 """Softmax temperature on radius-normalised distances: smaller means sharper part boundaries."""
-SMOOTHING_ROUNDS = 6
+SMOOTHING_ROUNDS = 24
 """Rounds of neighbour averaging of the segment assignment over the mesh."""
-AXIAL_SCALE = 0.035
+AXIAL_SCALE = 0.02
 """Metres: how fast a segment's pull fades beyond its ends (see ``_segment_geometry``)."""
+MAX_INFLUENCES = 4
+"""Most joints that move one vertex (SMPL's weights have a handful at most, too)."""
+MIN_WEIGHT = 0.01
+"""Smaller skinning weights are dropped (and the rest renormalised)."""
 
 
 @dataclass(frozen=True)
@@ -80,9 +84,23 @@ def bind(mesh: SymmetricMesh) -> Binding:
     joint_w = np.zeros((len(w), NUM_JOINTS))
     for k, j in enumerate(owners):
         joint_w[:, j] += w[:, k]
+    joint_w = _sparsify(joint_w)
+    # Exact mirror symmetry again (pruning ties could otherwise differ between the two sides).
     joint_w = 0.5 * (joint_w + joint_w[mesh.mirror][:, list(MIRROR)])
     joint_w /= joint_w.sum(axis=1, keepdims=True)
     return Binding(w, along, offset, joint_w)
+
+
+def _sparsify(weights: np.ndarray) -> np.ndarray:
+    """Keep each vertex's ``MAX_INFLUENCES`` largest weights above ``MIN_WEIGHT``, renormalised.
+
+    A softmax never reaches zero; without pruning every joint would nudge every vertex.
+    """
+    w = weights.copy()
+    order = np.argsort(-w, axis=1, kind="stable")
+    w[np.arange(len(w))[:, None], order[:, MAX_INFLUENCES:]] = 0.0
+    w[w < MIN_WEIGHT] = 0.0
+    return w / w.sum(axis=1, keepdims=True)
 
 
 def _mirror_segment(k: int) -> int:
