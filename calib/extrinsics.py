@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -418,6 +418,15 @@ class RigCalibration:
     ba_seconds: float
     ba_iterations: int
     refine_intrinsics: bool
+
+    def in_world(self, rig: Rig) -> "RigCalibration":
+        """This result with the same cameras in another world frame (``rig``, e.g. from
+        ``calib.world``): board poses are carried over to it."""
+        old, new = self.rig[self.reference], rig[self.reference]
+        A = new.R.T @ old.R  # x_new = A x_old + b
+        b = new.R.T @ (old.t - new.t)
+        boards = {f: (A @ R, A @ t + b) for f, (R, t) in self.world_from_board.items()}
+        return replace(self, rig=rig, world_from_board=boards)
 
     @property
     def n_observations(self) -> int:

@@ -1,0 +1,223 @@
+"""``mvfuse calibrate intrinsics|rig``: calibrate cameras from board images or videos.
+
+``intrinsics``: one camera per ``--images`` pattern or ``--video`` file -> a rig file holding
+each camera's K and distortion (identity poses, ``world_origin = "unknown"``).
+``rig``: intrinsics from a rig file plus synchronised board views per camera -> the cameras'
+``cam_from_world`` poses after one global bundle adjustment, in a floor, gravity or
+reference-camera world frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from multiview.cli import add_subcommand
+
+_BOARD_HELP = ("board spec: 'chessboard:COLSxROWS:SQUARE_M' (inner corners, e.g. chessboard:9x6:0.025) or "
+               "'charuco:SQXxSQY:SQUARE_M:MARKER_M:DICT[:inverted][:legacy]' (squares, e.g. "
+               "charuco:5x7:0.04:0.02:DICT_6X6_250); lengths in metres")
+
+
+def _console():
+    from rich.console import Console
+
+    # Tables go to stderr (stdout stays clean for --json); keep them readable when piped.
+    return Console(file=sys.stderr, width=None if sys.stderr.isatty() else 140)
+
+
+def _detector(args: argparse.Namespace):
+    from calib.board import parse_board
+    from calib.detect import BoardDetector
+
+    board = parse_board(args.board)
+    return board, BoardDetector(board, args.chessboard_method)
+
+
+def _intrinsics(args: argparse.Namespace) -> int:
+    from calib.detect import detect_images, detect_video, expand_images
+    from calib.intrinsics import calibrate_intrinsics
+    from calib.io import save_rig
+    from calib.report import intrinsics_dict, intrinsics_figure, intrinsics_table
+    from calib.rig import Rig
+
+    board, det = _detector(args)
+    sources = [("images", p) for p in args.images or []] + [("video", v) for v in args.video or []]
+    if not sources:
+        raise ValueError("give one --images pattern or --video file per camera")
+    names = args.names or [f"cam{i}" for i in range(len(sources))]
+    if len(names) != len(sources):
+        raise ValueError(f"--names gives {len(names)} names for {len(sources)} cameras (--images/--video)")
+    progress = not args.no_progress
+    results = []
+    for name, (kind, src) in zip(names, sources):
+        if kind == "images":
+            dets = detect_images(board, expand_images(src), det, progress=progress, desc=f"{name}: detecting")
+        else:
+            dets = detect_video(board, src, args.every, det, progress=progress, desc=f"{name}: detecting")
+        results.append(calibrate_intrinsics(dets, name, fix_k3=not args.free_k3, fisheye=args.fisheye,
+                                            reject_outliers=not args.keep_outliers))
+    meta = {"calibration": "mvfuse calibrate intrinsics", "board": board.spec(),
+            **{f"rms_px.{r.camera.name}": f"{r.rms_px:.4f}" for r in results}}
+    rig = Rig(tuple(r.camera for r in results), "unknown", meta)
+    fmt = save_rig(rig, args.output)
+    out = intrinsics_dict(results)
+    out["output"], out["format"] = str(args.output), fmt.name
+    if args.figure:
+        out["figure"] = str(intrinsics_figure(results, args.figure))
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        con = _console()
+        con.print(intrinsics_table(results))
+        for r in results:
+            for w in r.warnings:
+                con.print(f"[yellow]{r.camera.name}: {w}[/yellow]")
+        con.print(f"wrote {args.output} ({fmt.name})" + (f" and {args.figure}" if args.figure else ""))
+    return 0
+
+
+def _pairs(values: list[str] | None, flag: str) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for v in values or []:
+        cam, sep, src = v.partition("=")
+        if not sep or not cam or not src:
+            raise ValueError(f"{flag} expects CAM=SOURCE (a camera name from the intrinsics file), got '{v}'")
+        if cam in out:
+            raise ValueError(f"{flag}: camera '{cam}' given twice")
+        out[cam] = src
+    return out
+
+
+def _image_observations(board, det, cam: str, pattern: str, progress: bool):
+    from dataclasses import replace
+
+    from calib.detect import detect_images, expand_images
+
+    dets = detect_images(board, expand_images(pattern), det, progress=progress, desc=f"{cam}: detecting")
+    numbers = [d.frame_index for d in dets]
+    if None in numbers or len(set(numbers)) != len(numbers):
+        # No usable frame number in the names: match cameras by sorted position instead.
+        dets = [replace(d, frame_index=i) for i, d in enumerate(dets)]
+    return dets
+
+
+def _rig(args: argparse.Namespace) -> int:
+    from calib.detect import detect_video
+    from calib.extrinsics import calibrate_rig
+    from calib.io import load_rig, save_rig
+    from calib.report import rig_dict, rig_figure, rig_table
+    from calib.rig import Rig
+    from calib.sync import match_by_timestamp, read_timestamps_csv
+    from calib.world import world_from_floor_board, world_from_gravity
+
+    board, det = _detector(args)
+    intr = load_rig(args.intrinsics)
+    images, videos = _pairs(args.images, "--images"), _pairs(args.video, "--video")
+    both = sorted(set(images) & set(videos))
+    if both:
+        raise ValueError(f"camera(s) {both} given both --images and --video")
+    sources = {**images, **videos}
+    if len(sources) < 2:
+        raise ValueError("give at least two cameras as --images CAM=GLOB or --video CAM=FILE")
+    unknown = sorted(set(sources) - set(intr.names))
+    if unknown:
+        raise ValueError(f"camera(s) {unknown} are not in {args.intrinsics}, which has {intr.names}")
+    order = [n for n in intr.names if n in sources]
+    progress = not args.no_progress
+    obs = {}
+    for cam in order:
+        if cam in images:
+            obs[cam] = _image_observations(board, det, cam, images[cam], progress)
+        else:
+            obs[cam] = detect_video(board, videos[cam], args.every, det, progress=progress, desc=f"{cam}: detecting")
+    key = None
+    if args.timestamps:
+        obs, key = match_by_timestamp(obs, read_timestamps_csv(args.timestamps),
+                                      None if args.tolerance_ms is None else args.tolerance_ms / 1e3)
+    res = calibrate_rig([intr[n] for n in order], obs, refine_intrinsics=args.refine_intrinsics,
+                        require_all=not args.allow_partial)
+    rig = res.rig
+    if args.floor_frame is not None:
+        shared = key.get((order[0], args.floor_frame)) if key is not None else args.floor_frame
+        if shared is None or shared not in res.world_from_board:
+            raise ValueError(f"--floor-frame {args.floor_frame}: no board pose for that frame (frames with the board "
+                             f"seen by 2+ cameras: {sorted(res.world_from_board)[:20]}...)")
+        R_wb, t_wb = res.world_from_board[shared]
+        ref = rig[res.reference]  # world = reference camera here, so cam_from_board = world_from_board
+        rig = world_from_floor_board(rig, ref.name, ref.R @ R_wb, ref.R @ t_wb + ref.t)
+    elif any(c.gravity_cam is not None for c in rig):
+        rig = world_from_gravity(rig, res.reference)
+    res = res.in_world(rig)
+    meta = {**rig.metadata, "board": board.spec(), "rms_px": f"{res.rms_px:.4f}",
+            **{f"rms_px.{n}": f"{e:.4f}" for n, e in res.camera_rms_px.items()}}
+    rig = Rig(rig.cameras, rig.world_origin, meta)
+    fmt = save_rig(rig, args.output)
+    out = rig_dict(res)
+    out["output"], out["format"] = str(args.output), fmt.name
+    if args.figure:
+        out["figure"] = str(rig_figure(res, args.figure))
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        con = _console()
+        con.print(rig_table(res))
+        if res.dropped:
+            con.print(f"[yellow]dropped {len(res.dropped)} outlier observation(s): "
+                      + ", ".join(f"{c}#{f}" for c, f in res.dropped) + "[/yellow]")
+        if rig.world_origin == "camera0":
+            con.print(f"[yellow]world frame = camera '{res.reference}' (y down, not z up); pass --floor-frame K "
+                      "with a frame where the board lies on the floor for a z-up world[/yellow]")
+        con.print(f"bundle adjustment: {res.initial_rms_px:.3f} -> {res.rms_px:.3f} px in {res.ba_seconds:.2f} s; "
+                  f"wrote {args.output} ({fmt.name})" + (f" and {args.figure}" if args.figure else ""))
+    return 0
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--board", required=True, help=_BOARD_HELP)
+    p.add_argument("-o", "--output", required=True, type=Path, help="rig file to write (.toml: mvfuse's format)")
+    p.add_argument("--every", type=int, default=1, metavar="N", help="use every N-th video frame (default 1)")
+    p.add_argument("--chessboard-method", choices=("classic", "sb"), default="classic",
+                   help="chessboard detector: findChessboardCorners+cornerSubPix (classic) or findChessboardCornersSB")
+    p.add_argument("--json", action="store_true", help="print per-camera RMS (px), K, distortion and poses as JSON")
+    p.add_argument("--figure", type=Path, metavar="PNG", help="save a figure of the errors (and the camera layout)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = add_subcommand(sub, "calibrate", "calibrate cameras from board images or videos (intrinsics, then the rig)",
+                       "mvfuse calibrate intrinsics --board chessboard:9x6:0.025 --images 'left/*.jpg' -o intr.toml")
+    csub = p.add_subparsers(dest="calibrate_command", metavar="SUBCOMMAND")
+
+    s = add_subcommand(csub, "intrinsics", "K and distortion per camera (one camera per --images or --video)",
+                       "mvfuse calibrate intrinsics --board charuco:5x7:0.04:0.02:DICT_6X6_250 "
+                       "--images 'cam0/*.png' --images 'cam1/*.png' --names front side -o intr.toml --figure intr.png")
+    _common(s)
+    s.add_argument("--images", action="append", metavar="GLOB", help="images of one camera (repeat per camera)")
+    s.add_argument("--video", action="append", metavar="FILE", help="video of one camera (repeat per camera)")
+    s.add_argument("--names", nargs="+", help="camera names, in the order of --images then --video (default cam0, cam1, ...)")
+    s.add_argument("--free-k3", action="store_true", help="also fit k3 (default: held at 0, safer with few views)")
+    s.add_argument("--fisheye", action="store_true", help="fisheye model (cv2.fisheye, k1..k4)")
+    s.add_argument("--keep-outliers", action="store_true", help="keep views with outlying reprojection error")
+    s.set_defaults(func=_intrinsics)
+
+    r = add_subcommand(csub, "rig", "camera poses from synchronised board views, one global bundle adjustment",
+                       "mvfuse calibrate rig --board charuco:5x7:0.04:0.02:DICT_6X6_250 --intrinsics intr.toml "
+                       "--video front=front.mp4 --video side=side.mp4 --floor-frame 120 -o rig.toml --figure rig.png")
+    _common(r)
+    r.add_argument("--intrinsics", required=True, type=Path, help="rig file with each camera's intrinsics")
+    r.add_argument("--images", action="append", metavar="CAM=GLOB",
+                   help="board images of camera CAM; frames match across cameras by the number in the file name "
+                        "(else by sorted position)")
+    r.add_argument("--video", action="append", metavar="CAM=FILE", help="board video of camera CAM (frames match by index)")
+    r.add_argument("--timestamps", type=Path, metavar="CSV",
+                   help="match frames by time instead: CSV with columns camera,frame,time_s (one shared clock)")
+    r.add_argument("--tolerance-ms", type=float, help="largest time difference within one instant (default: half a frame)")
+    r.add_argument("--floor-frame", type=int, metavar="K",
+                   help="frame K (of the first camera) shows the board lying on the floor: world z up, floor z = 0")
+    r.add_argument("--refine-intrinsics", action="store_true", help="also refine K and distortion in the adjustment")
+    r.add_argument("--allow-partial", action="store_true",
+                   help="write the connected cameras even if some cannot be connected (default: error)")
+    r.set_defaults(func=_rig)
