@@ -1,0 +1,125 @@
+"""Estimators for the live runtime: one call per frame set, all cameras at once.
+
+An estimator (:class:`multiview.teleop.runtime.Estimator`) maps the frames of one set
+(one per camera in rig order, ``None`` where a camera had no frame) to per-camera lists
+of :class:`~multiview.predictions.View` (``None`` for a camera without a frame, ``[]``
+when it saw nobody).
+
+* :class:`ReplayEstimator`: the predictions recorded with a capture, looked up by
+  camera and frame index (with an optional compute delay, to rehearse a real one).
+* :class:`Sam3dBodyEstimator`: SAM 3D Body (or Fast SAM 3D Body) on the live images.
+  Its package is imported only when built (:meth:`Sam3dBodyEstimator.from_package`).
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from multiview.predictions import View, view_from_dict
+from multiview.teleop.sources import Frame
+
+ViewLookup = Callable[[int], Sequence[View]]
+"""``frame_index -> views`` of one camera."""
+
+
+class ReplayEstimator:
+    """Recorded predictions: ``lookups[camera](frame.index)`` for each frame of a set.
+
+    Args:
+        lookups: per camera name, the views recorded for a frame index (``[]`` if none).
+        delay_s: time each call takes (sleep), to rehearse a real estimator's latency.
+    """
+
+    def __init__(self, lookups: Mapping[str, ViewLookup], delay_s: float = 0.0) -> None:
+        self.lookups = dict(lookups)
+        self.delay_s = delay_s
+
+    def estimate(self, frames: Sequence[Frame | None]) -> list[list[View] | None]:
+        t0 = time.perf_counter()
+        out: list[list[View] | None] = []
+        for f in frames:
+            if f is None:
+                out.append(None)
+                continue
+            if f.camera not in self.lookups:
+                raise KeyError(f"no recorded predictions for camera '{f.camera}' (have {sorted(self.lookups)})")
+            out.append(list(self.lookups[f.camera](f.index)))
+        rest = self.delay_s - (time.perf_counter() - t0)
+        if rest > 0:
+            time.sleep(rest)
+        return out
+
+
+_SAM3D_HELP = (
+    "the 'sam3d' estimator needs SAM 3D Body: install its package (github.com/facebookresearch/sam-3d-body, "
+    "`pip install -e .` in a clone; its README lists torch/detectron2 needs), download a checkpoint "
+    "(Hugging Face facebook/sam-3d-body-dinov3 or -vith, gated) and the MHR assets (github.com/facebookresearch/MHR), "
+    "then pass --sam3d-checkpoint and --sam3d-mhr. A GPU is strongly advised."
+)
+
+
+class Sam3dBodyEstimator:
+    """SAM 3D Body / Fast SAM 3D Body on live frames.
+
+    Expects ``predict(image_rgb [H, W, 3] uint8, K [3, 3]) -> list[dict]``: the
+    estimator's per-person dicts (``pred_vertices`` [18439, 3], ``pred_cam_t``,
+    ``pred_keypoints_3d``, ``pred_keypoints_2d``, ``bbox``, ``focal_length``), as
+    ``SAM3DBodyEstimator.process_one_image`` returns them. Passing the rig's
+    intrinsics ``K`` makes the predictions use the calibrated focal length instead of
+    a guessed field of view. Each dict is validated (:func:`view_from_dict`); a
+    malformed one (NaN, wrong shape) raises, and the runtime skips that frame set.
+
+    The cameras of a set run one after the other on one model: the model holds the
+    GPU, and its per-image cost dominates any batching gain at two views.
+    """
+
+    def __init__(self, predict: Callable[[np.ndarray, np.ndarray], Sequence[Mapping[str, Any]]],
+                 intrinsics: Mapping[str, np.ndarray]) -> None:
+        self.predict = predict
+        self.intrinsics = {k: np.asarray(v, dtype=np.float64) for k, v in intrinsics.items()}
+
+    @classmethod
+    def from_package(cls, checkpoint: str, mhr_path: str, intrinsics: Mapping[str, np.ndarray],
+                     device: str | None = None) -> "Sam3dBodyEstimator":
+        """Load SAM 3D Body from its installed ``sam_3d_body`` package (see the module doc).
+
+        Uses ``sam_3d_body.load_sam_3d_body(checkpoint, device=..., mhr_path=...)`` and
+        ``sam_3d_body.SAM3DBodyEstimator(sam_3d_body_model=..., model_cfg=...)`` without a
+        detector, segmentor or field-of-view model (the rig gives the intrinsics; the
+        whole image is searched with the estimator's default detector settings).
+        """
+        try:
+            sam = importlib.import_module("sam_3d_body")
+        except ImportError:
+            raise ValueError(_SAM3D_HELP) from None
+        import torch
+
+        dev = device or ("cuda" if torch.cuda.is_available() else "cpu")
+        model, cfg = sam.load_sam_3d_body(checkpoint, device=dev, mhr_path=mhr_path)
+        est = sam.SAM3DBodyEstimator(sam_3d_body_model=model, model_cfg=cfg)
+
+        def predict(image: np.ndarray, K: np.ndarray) -> Sequence[Mapping[str, Any]]:
+            cam_int = torch.as_tensor(K, dtype=torch.float32, device=dev)[None]
+            return est.process_one_image(image, cam_int=cam_int)
+
+        return cls(predict, intrinsics)
+
+    def estimate(self, frames: Sequence[Frame | None]) -> list[list[View] | None]:
+        out: list[list[View] | None] = []
+        for f in frames:
+            if f is None:
+                out.append(None)
+                continue
+            if f.image is None:
+                raise ValueError(f"camera '{f.camera}': frame {f.index} has no image (replay without media?)")
+            if f.camera not in self.intrinsics:
+                raise KeyError(f"no intrinsics for camera '{f.camera}'")
+            dicts = self.predict(f.image, self.intrinsics[f.camera])
+            # view_from_dict raises PredictionError (naming camera, frame and key) on a bad dict.
+            out.append([view_from_dict(d, person=i, source=f"{f.camera}#{f.index}") for i, d in enumerate(dicts)])
+        return out

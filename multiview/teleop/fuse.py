@@ -1,0 +1,56 @@
+"""The runtime's fusion step as a small protocol, so any per-frame fuser plugs in.
+
+A :data:`FuseFn` takes the predictions of one frame set -- per camera, in rig order,
+the list of :class:`~multiview.predictions.View` s that camera's estimator returned
+(empty when it saw nobody, or when the camera had no frame) -- plus the set's capture
+timestamp, and returns the fused people as world-frame :class:`PersonState` s.
+:func:`person_state` builds one from the usual SMPL-format arrays.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from multiview.predictions import View
+from multiview.teleop.schema import PersonState
+
+FuseFn = Callable[[Sequence[Sequence[View]], float], Sequence[PersonState]]
+"""``fuse(views_per_camera, timestamp_s) -> people`` (see module doc)."""
+
+
+def person_state(person_id: int, global_orient: np.ndarray, body_pose: np.ndarray, betas: np.ndarray,
+                 transl: np.ndarray, joints: np.ndarray, view_weights: np.ndarray,
+                 single_view: bool | None = None) -> PersonState:
+    """A :class:`PersonState` from SMPL-format arrays.
+
+    Args:
+        global_orient: ``[3]`` axis-angle, root rotation in the world frame (z up).
+        body_pose: ``[21, 3]`` (or ``[63]``) axis-angle, joints 1..21 relative to their parents.
+        betas: ``[S]`` shape coefficients.
+        transl: ``[3]`` m, SMPL translation in the world (root = J0(betas) + transl).
+        joints: ``[24, 3]`` m, world-frame SMPL joints.
+        view_weights: ``[C]`` fusion weight of each camera.
+        single_view: default: exactly one weight is positive.
+    """
+    w = np.asarray(view_weights, dtype=np.float64).reshape(-1)
+    joints = np.asarray(joints, dtype=np.float64).reshape(24, 3)
+    q = Rotation.from_rotvec(np.asarray(global_orient, dtype=np.float64).reshape(3)).as_quat(scalar_first=True)
+    return PersonState(
+        person_id=int(person_id),
+        root_position=joints[0].copy(),
+        root_quat_wxyz=q if q[0] >= 0 else -q,
+        transl=np.asarray(transl, dtype=np.float64).reshape(3),
+        joints=joints,
+        body_pose=np.asarray(body_pose, dtype=np.float64).reshape(21, 3),
+        betas=np.asarray(betas, dtype=np.float64).reshape(-1),
+        view_weights=w,
+        single_view=bool(np.count_nonzero(w > 0) == 1) if single_view is None else bool(single_view),
+    )
+
+
+def person_is_finite(p: PersonState) -> bool:
+    """True when every array of ``p`` is finite (the runtime drops the others)."""
+    return all(np.all(np.isfinite(a)) for a in p.arrays().values())
