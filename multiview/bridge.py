@@ -19,6 +19,7 @@ fancy-index gathers, which materialise ``[B, T, k, 3]`` before summing.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, overload
@@ -35,12 +36,38 @@ MHR_ASSETS_HINT = (
 )
 
 
+MHR_ASSETS_ENV = "MVFUSE_MHR_ASSETS"
+MHR_MAPPING_FILE = "mhr2smpl_mapping.npz"
+MHR_MESH_FILE = "mhr_face_mask.ply"
+
+
 class BridgeError(ValueError):
     """A mapping or mesh file that cannot define a bridge (names file, key and value)."""
 
 
 class BridgeAssetsMissing(FileNotFoundError):
     """A mapping or mesh file is absent; the message says which files and where to get them."""
+
+
+def mhr_asset_paths(mapping: str | Path | None = None, mesh: str | Path | None = None) -> tuple[Path, Path]:
+    """The MHR -> SMPL mapping and MHR mesh files: the given paths, else ``$MVFUSE_MHR_ASSETS/<file>``.
+
+    Raises:
+        BridgeAssetsMissing: neither given nor found; the message names the files, the
+            options and environment variable that point at them, and where to get them.
+    """
+    folder = os.environ.get(MHR_ASSETS_ENV)
+    out = []
+    for given, filename in ((mapping, MHR_MAPPING_FILE), (mesh, MHR_MESH_FILE)):
+        path = Path(given) if given is not None else (Path(folder) / filename if folder else None)
+        if path is None or not path.is_file():
+            where = f"'{path}' not found" if path is not None else "not given"
+            raise BridgeAssetsMissing(
+                f"{filename}: {where}. Bridging SAM 3D Body (MHR) meshes to the body model needs "
+                f"{MHR_MAPPING_FILE} and {MHR_MESH_FILE}: pass their paths (--mhr-mapping, --mhr-mesh) or "
+                f"set {MHR_ASSETS_ENV} to their folder; {MHR_ASSETS_HINT}")
+        out.append(path)
+    return out[0], out[1]
 
 
 def read_mesh_faces(path: str | Path, num_vertices: int | None = MHR_NUM_VERTICES) -> tuple[np.ndarray, np.ndarray]:

@@ -138,3 +138,34 @@ def test_missing_assets_say_where_to_get_them(tmp_path: Path) -> None:
         TopologyBridge.from_mhr(MAPPING, tmp_path / "mhr_face_mask.ply")
     with pytest.raises(BridgeAssetsMissing, match=r"pass the mesh file"):
         TopologyBridge.from_mhr(MAPPING)
+
+
+def test_benchmark_methods_agree_and_report(bridge: TopologyBridge, capsys) -> None:
+    from multiview.bench.bridge import run, synthetic_bridge
+    from multiview.cli import main
+
+    report = run(bridge, views=(2,), repeats=3, subset=100)  # run() asserts every method matches the bridge
+    methods = {(r["backend"], r["method"], r["targets"]) for r in report["results"]}
+    assert ("torch", "embedding_bag", 6890) in methods and ("numpy", "gather_einsum", 6890) in methods
+    assert ("torch", "embedding_bag", 100) in methods
+    assert synthetic_bridge().num_target == 6890
+    assert main(["bench", "bridge", "--mhr-mapping", str(MAPPING), "--mhr-mesh", str(MESH), "--views", "1",
+                 "--repeats", "2", "--json"]) == 0
+    import json
+
+    out = json.loads(capsys.readouterr().out)
+    assert out["bridge"] == "mhr:mhr2smpl_mapping.npz" and out["threads"] == 1
+
+
+def test_asset_paths_from_options_or_environment(tmp_path: Path, monkeypatch) -> None:
+    from multiview.bridge import mhr_asset_paths
+
+    monkeypatch.delenv("MVFUSE_MHR_ASSETS", raising=False)
+    with pytest.raises(BridgeAssetsMissing, match=r"--mhr-mapping.*MVFUSE_MHR_ASSETS.*tools/mhr_smpl_conversion/assets"):
+        mhr_asset_paths()
+    assert mhr_asset_paths(MAPPING, MESH) == (MAPPING, MESH)
+    monkeypatch.setenv("MVFUSE_MHR_ASSETS", str(SHARED))
+    assert mhr_asset_paths() == (SHARED / "mhr2smpl_mapping.npz", SHARED / "mhr_face_mask.ply")
+    monkeypatch.setenv("MVFUSE_MHR_ASSETS", str(tmp_path))
+    with pytest.raises(BridgeAssetsMissing, match="not found"):
+        mhr_asset_paths()

@@ -13,6 +13,7 @@ import importlib
 from multiview.cli import add_subcommand
 
 _BENCHMARKS: tuple[str, ...] = (
+    "bridge",
 )
 
 
