@@ -4,3 +4,6 @@ from multiview.bridge import TopologyBridge as TopologyBridge
 from multiview.predictions import PredictionError as PredictionError
 from multiview.predictions import View as View
 from multiview.predictions import load_prediction as load_prediction
+from multiview.capture import Capture as Capture
+from multiview.capture import read_capture as read_capture
+from multiview.capture import write_capture as write_capture
