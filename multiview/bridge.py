@@ -121,7 +121,9 @@ class TopologyBridge:
     weights: np.ndarray  # [T, k] float64
     num_source: int
     name: str = ""
-    _torch_cache: dict[Any, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = field(default_factory=dict, repr=False)
+    _torch_cache: dict[Any, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = field(
+        default_factory=dict, init=False, repr=False)
+    _csr_by_dtype: dict[Any, sp.csr_array] = field(default_factory=dict, init=False, repr=False)
     _csr: sp.csr_array = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -280,7 +282,9 @@ class TopologyBridge:
     def _apply_numpy(self, x: np.ndarray) -> np.ndarray:
         lead, (S, C) = x.shape[:-2], x.shape[-2:]
         dtype = x.dtype if np.issubdtype(x.dtype, np.floating) else np.float64
-        csr = self._csr if dtype == np.float64 else self._csr.astype(dtype)
+        csr = self._csr_by_dtype.get(dtype)
+        if csr is None:
+            csr = self._csr_by_dtype[dtype] = self._csr.astype(dtype)
         flat = x.reshape(-1, S, C)
         out = np.empty((len(flat), self.num_target, C), dtype)
         for b in range(len(flat)):

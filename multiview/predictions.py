@@ -354,10 +354,6 @@ def load_prediction(
             for p, d in enumerate(read_prediction_dicts(path))]
 
 
-def _jsonable(v: np.ndarray) -> Any:
-    return v.tolist()
-
-
 def save_prediction(views: Sequence[View], path: str | Path) -> Path:
     """Write views as one prediction file that :func:`load_prediction` reads back identically.
 
@@ -384,7 +380,7 @@ def save_prediction(views: Sequence[View], path: str | Path) -> Path:
         with open(path, "wb") as f:
             np.savez(f, **arrays)
     elif suffix == ".json":
-        path.write_text(json.dumps([{k: _jsonable(np.asarray(v)) for k, v in d.items()} for d in dicts]))
+        path.write_text(json.dumps([{k: np.asarray(v).tolist() for k, v in d.items()} for d in dicts]))
     elif suffix in PICKLE_SUFFIXES:
         with open(path, "wb") as f:
             pickle.dump([{k: np.asarray(v) for k, v in d.items()} for d in dicts], f, protocol=4)

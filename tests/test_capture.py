@@ -15,10 +15,8 @@ from multiview.capture import (
     CameraTrack,
     CaptureError,
     check_capture,
-    pack_capture,
     read_capture,
     read_packed,
-    unpack_capture,
     write_capture,
 )
 from multiview.cli import main as cli_main
