@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from multiview.bridge import BridgeAssetsMissing, BridgeError, TopologyBridge
 
@@ -169,3 +171,24 @@ def test_asset_paths_from_options_or_environment(tmp_path: Path, monkeypatch) ->
     monkeypatch.setenv("MVFUSE_MHR_ASSETS", str(tmp_path))
     with pytest.raises(BridgeAssetsMissing, match="not found"):
         mhr_asset_paths()
+
+
+@given(lead=st.lists(st.integers(0, 3), max_size=3), dtype=st.sampled_from(["float32", "float64"]),
+       k=st.integers(1, 4), seed=st.integers(0, 2**16))
+@settings(max_examples=40, deadline=None)
+def test_any_batch_shape_and_dtype_match_a_dense_matrix(lead: list[int], dtype: str, k: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    S, T = 11, 7
+    dense = np.zeros((T, S))
+    for i in range(T):
+        dense[i, rng.choice(S, k, replace=False)] = rng.normal(size=k)
+    bridge = TopologyBridge.from_sparse(sp.csr_array(dense))
+    x = rng.normal(size=(*lead, S, 2)).astype(dtype)
+    ref = np.einsum("ts,...sc->...tc", dense, x.astype(np.float64))
+    tol = 1e-5 if dtype == "float32" else 1e-12
+    out = bridge(x)
+    assert out.shape == (*lead, T, 2) and out.dtype == np.dtype(dtype)
+    np.testing.assert_allclose(out, ref, atol=tol)
+    out_t = bridge(torch.from_numpy(x))
+    assert out_t.shape == (*lead, T, 2) and out_t.dtype == getattr(torch, dtype)
+    np.testing.assert_allclose(out_t.numpy(), ref, atol=tol)

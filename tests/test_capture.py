@@ -189,3 +189,19 @@ def test_unreadable_captures_raise_naming_the_file(tmp_path: Path, people: list[
         read_capture(ts_root)
     report = check_capture(ts_root)
     assert not report.ok and "line 3" in report.errors[0]
+
+
+def test_check_scans_packed_values_and_prints_a_readable_report(tmp_path: Path, people: list[View], capsys) -> None:
+    track = _track("left", people, [1, 1, 1])
+    verts = np.array(track.vertices)
+    verts[1, 0, 7, 0] = np.inf  # a packed file written by other tools may hold what the readers would refuse
+    bad_track = CameraTrack(track.name, track.frame_ids, track.timestamps, verts, track.cam_t, track.keypoints_3d,
+                            track.keypoints_2d, track.bbox, track.focal_length, track.score, track.valid,
+                            track.extra, track.extra_valid)
+    write_capture(tmp_path, [bad_track], layout="packed", progress=False)
+    report = check_capture(tmp_path)
+    assert [(b.frame, b.person, b.key) for b in report.bad] == [(12, 0, "vertices")]
+    assert cli_main(["capture", "check", str(tmp_path)]) == 1
+    out = capsys.readouterr().out
+    assert "left: 3 frames, 3 persons" in out and "frame 12 person 0" in out and "NOT OK" in out
+    assert "uncalibrated" in out
