@@ -145,6 +145,10 @@ def test_capture_check_json_and_pack_unpack_cli(tmp_path: Path, people: list[Vie
     packed = read_capture(tmp_path / "packed")
     assert packed.meta.layout == "packed" and packed.rig is not None  # rig found from the new place
     np.testing.assert_array_equal(packed.tracks["right"].valid, tracks[1].valid)
+    assert cli_main(["capture", "pack", str(src), "-o", str(tmp_path / "lean"), "--drop-extra", "pred_global_rots"]) == 0
+    lean = read_capture(tmp_path / "lean")
+    assert "pred_global_rots" not in lean.tracks["left"].extra and "global_rot" in lean.tracks["left"].extra
+    assert lean.meta.metadata["dropped_extra"] == "pred_global_rots"
     assert cli_main(["capture", "pack", str(src), "-o", str(tmp_path / "p32")]) == 0
     assert cli_main(["capture", "unpack", str(tmp_path / "p32"), "-o", str(tmp_path / "back"), "--layout", "per_frame",
                      "--format", "json"]) == 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+from collections.abc import Sequence
 from pathlib import Path
 
 from multiview.capture.capture import read_capture, relocate_meta
@@ -30,12 +31,14 @@ def _check_target(src: Path, dst: Path, overwrite: bool) -> None:
         raise CaptureError(f"{dst}: already holds a capture; pass overwrite (--force) to replace it")
 
 
-def pack_capture(src: str | Path, dst: str | Path, *, vertex_dtype: str = "float32", overwrite: bool = False,
-                 progress: bool = True) -> list[BadEntry]:
+def pack_capture(src: str | Path, dst: str | Path, *, vertex_dtype: str = "float32", drop_extra: Sequence[str] = (),
+                 overwrite: bool = False, progress: bool = True) -> list[BadEntry]:
     """Read the capture at ``src`` (any layout) and write it packed at ``dst``.
 
     The rig, media and ground truth stay where they are; ``dst/capture.toml`` points at
     them. Bad entries of ``src`` are left out and listed in ``dst/bad_entries.csv``.
+    ``drop_extra`` names extra keys to leave out (e.g. ``mask``: an image-sized array per
+    person); ``capture.toml`` records them under ``metadata.dropped_extra``.
 
     Returns:
         The bad entries (empty for a clean capture).
@@ -44,8 +47,12 @@ def pack_capture(src: str | Path, dst: str | Path, *, vertex_dtype: str = "float
     _check_target(src, dst, overwrite)
     cap = read_capture(src, load_rig=False, progress=progress)
     for name, track in cap.tracks.items():
-        write_packed(track, packed_path(dst, name), vertex_dtype)
-    write_meta(relocate_meta(cap.meta, src, dst, layout="packed", vertex_dtype=vertex_dtype), dst)
+        present = [k for k in drop_extra if k in track.extra]
+        write_packed(track.without_extra(present), packed_path(dst, name), vertex_dtype)
+    meta = dict(cap.meta.metadata)
+    if drop_extra:
+        meta["dropped_extra"] = ",".join(drop_extra)
+    write_meta(relocate_meta(cap.meta, src, dst, layout="packed", vertex_dtype=vertex_dtype, metadata=meta), dst)
     if cap.bad:
         write_bad_entries(dst / BAD_ENTRIES_CSV, cap.bad)
     return list(cap.bad)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
 import numpy as np
@@ -225,6 +225,14 @@ class CameraTrack:
                     extra[k][t, p] = a
                     extra_valid[k][t, p] = True
         return cls(name, frame_ids, timestamps, extra=extra, extra_valid=extra_valid, **arrays), bad
+
+    def without_extra(self, keys: Sequence[str]) -> CameraTrack:
+        """The same track without the extra keys ``keys`` (e.g. ``mask``, an image-sized array per person)."""
+        unknown = sorted(set(keys) - set(self.extra))
+        if unknown:
+            raise KeyError(f"camera '{self.name}': no extra keys {unknown}; it has {sorted(self.extra)}")
+        return replace(self, extra={k: v for k, v in self.extra.items() if k not in keys},
+                       extra_valid={k: v for k, v in self.extra_valid.items() if k not in keys})
 
     def equals(self, other: CameraTrack) -> bool:
         """Bit-identical arrays (NaN equal to NaN) and the same name."""

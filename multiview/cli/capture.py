@@ -45,7 +45,8 @@ def _pack(args: argparse.Namespace) -> int:
 
     src = Path(args.dir)
     out = Path(args.output) if args.output else src.with_name(src.resolve().name + "_packed")
-    bad = pack_capture(src, out, vertex_dtype="float16" if args.float16 else "float32", overwrite=args.force)
+    bad = pack_capture(src, out, vertex_dtype="float16" if args.float16 else "float32",
+                       drop_extra=args.drop_extra, overwrite=args.force)
     print(f"{src} -> {out} (packed, {'float16' if args.float16 else 'float32'} vertices)")
     if bad:
         print(f"warning: {len(bad)} bad entries left out (listed in {out / 'bad_entries.csv'}):", file=sys.stderr)
@@ -83,6 +84,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     k.add_argument("-o", "--output", help="output capture directory (default: DIR_packed beside DIR)")
     k.add_argument("--float16", action="store_true",
                    help="store vertices as float16 (half the size; within 0.5 mm, see docs/capture_format.md)")
+    k.add_argument("--drop-extra", nargs="+", default=[], metavar="KEY",
+                   help="per-person keys to leave out, e.g. 'mask' (an image-sized array per person); "
+                        "recorded in the packed capture.toml")
     k.add_argument("--force", action="store_true", help="replace a capture already at the output")
     k.set_defaults(func=_pack)
 
