@@ -14,3 +14,11 @@ from calib.world import estimate_gravity as estimate_gravity
 from calib.world import world_from_camera as world_from_camera
 from calib.world import world_from_floor_board as world_from_floor_board
 from calib.world import world_from_gravity as world_from_gravity
+from calib.board import Board as Board
+from calib.board import parse_board as parse_board
+from calib.detect import BoardDetector as BoardDetector
+from calib.detect import Detection as Detection
+from calib.extrinsics import RigCalibration as RigCalibration
+from calib.extrinsics import calibrate_rig as calibrate_rig
+from calib.intrinsics import IntrinsicsResult as IntrinsicsResult
+from calib.intrinsics import calibrate_intrinsics as calibrate_intrinsics

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
+from scipy.optimize import least_squares
 from scipy.sparse import csr_matrix, diags
 from scipy.sparse.linalg import spsolve
 
@@ -398,7 +399,7 @@ class RigCalibration:
         dropped: ``(camera, frame)`` observations dropped as outliers after the first pass.
         initial_rms_px: RMS error of the spanning-tree initialisation, pixels.
         ba_seconds: wall time of the bundle adjustment (all passes), seconds.
-        ba_iterations: function evaluations of the last pass.
+        ba_iterations: iterations (LM) or function evaluations (trf) of the last pass.
         refine_intrinsics: whether K and distortion were refined.
     """
 
@@ -459,7 +460,7 @@ def _unconnected_reasons(names: Sequence[str], group: Sequence[str], views: Mapp
 def calibrate_rig(cameras: Sequence[Camera], observations: Mapping[str, Sequence[Detection]], *,
                   refine_intrinsics: bool = False, min_corners: int = 6, max_pnp_rms_px: float = 4.0,
                   huber_px: float = 1.0, drop_outliers: bool = True, require_all: bool = False,
-                  verbose: bool = False) -> RigCalibration:
+                  solver: str = "lm", verbose: bool = False) -> RigCalibration:
     """Calibrate the poses of ``cameras`` from board detections matched by ``Detection.frame_index``.
 
     Args:
@@ -474,10 +475,15 @@ def calibrate_rig(cameras: Sequence[Camera], observations: Mapping[str, Sequence
         drop_outliers: after the first pass, drop camera-frame observations whose RMS error
             exceeds ``calib.intrinsics.outlier_threshold`` (floor 1 px) and re-run once.
         require_all: raise ``ExtrinsicsError`` if any camera cannot be connected.
+        solver: ``"lm"`` (``levenberg_marquardt``, exact sparse steps) or ``"trf"``
+            (``scipy.optimize.least_squares``, trust region with LSMR; slower, kept as a
+            second implementation to check against).
 
     Returns:
         ``RigCalibration`` (errors in pixels, poses ``cam_from_world`` in metres).
     """
+    if solver not in ("lm", "trf"):
+        raise ValueError(f"solver must be 'lm' or 'trf', got '{solver}'")
     names = [c.name for c in cameras]
     missing = sorted(set(names) - set(observations))
     if missing:
@@ -524,7 +530,14 @@ def calibrate_rig(cameras: Sequence[Camera], observations: Mapping[str, Sequence
         prob = _Problem(cams, 0, frames, groups, refine_intrinsics)
         x0 = prob.pack(x0_poses, board_init)
         r0 = prob.residuals(x0)
-        x, n_iter = levenberg_marquardt(prob.residuals, prob.jacobian, x0, huber_px, verbose=verbose)
+        if solver == "lm":
+            x, n_iter = levenberg_marquardt(prob.residuals, prob.jacobian, x0, huber_px, verbose=verbose)
+        else:
+            sol = least_squares(prob.residuals, x0, jac=prob.jacobian, method="trf", tr_solver="lsmr",
+                                x_scale="jac", loss="huber", f_scale=huber_px, max_nfev=500,
+                                tr_options={"atol": 1e-12, "btol": 1e-12, "maxiter": 2000},
+                                verbose=2 if verbose else 0)
+            x, n_iter = sol.x, int(sol.nfev)
         if attempt == 0:
             initial_rms = float(np.sqrt(np.mean(r0**2) * 2))
         res = prob.residuals(x).reshape(-1, 2)

@@ -14,6 +14,7 @@ from multiview.cli import add_subcommand
 
 _BENCHMARKS: tuple[str, ...] = (
     "bridge",
+    "calib",
 )
 
 
