@@ -156,10 +156,12 @@ class Tracker:
         max_distance: metres; a person further than this from every predicted track
             position starts a new track.
         max_missing_s: seconds a track survives without being seen.
+        max_speed: m/s; faster apparent root motion (noise) is clipped in the velocity.
     """
 
     max_distance: float = 0.6
     max_missing_s: float = 1.0
+    max_speed: float = 3.0
     _tracks: list[_Track] = field(default_factory=list, repr=False)
     _next_id: int = field(default=0, repr=False)
 
@@ -179,7 +181,11 @@ class Tracker:
         ids = np.full(len(pos), -1, dtype=np.int64)
         if self._tracks and len(pos):
             pred = np.stack([tr.position + tr.velocity * (t - tr.time) for tr in self._tracks])
-            cost = np.linalg.norm(pred[:, None] - pos[None], axis=-1)
+            last = np.stack([tr.position for tr in self._tracks])
+            # The nearer of the predicted and the last position: a velocity thrown off by one
+            # noisy (e.g. single-view) root must not lose a person standing still.
+            cost = np.minimum(np.linalg.norm(pred[:, None] - pos[None], axis=-1),
+                              np.linalg.norm(last[:, None] - pos[None], axis=-1))
             rows, cols = linear_sum_assignment(cost)
             for r, c in zip(rows, cols):
                 if cost[r, c] <= self.max_distance:
@@ -187,8 +193,11 @@ class Tracker:
                     dt = t - tr.time
                     if dt > 0:
                         v = (pos[c] - tr.position) / dt
+                        speed = np.linalg.norm(v)
+                        if speed > self.max_speed:
+                            v *= self.max_speed / speed
                         # Smooth the velocity: one noisy root should not throw the prediction.
-                        tr.velocity = v if tr.hits == 1 else 0.5 * tr.velocity + 0.5 * v
+                        tr.velocity = v if tr.hits == 1 else 0.7 * tr.velocity + 0.3 * v
                     tr.position, tr.time, tr.hits = pos[c].copy(), t, tr.hits + 1
                     ids[c] = tr.id
         for c in np.flatnonzero(ids < 0):

@@ -152,12 +152,19 @@ class OffsetEstimate:
         reference: the camera whose clock the others are put on.
         cost: camera name -> median anchor-ray cost (metres) at the chosen offset.
         frames_used: camera name -> frames that voted at the chosen offset.
+        curves: camera name -> ``(offsets [S] s, median cost [S] m)`` over the searched offsets
+            (``inf`` where too few frames overlapped).
+        distinct: camera name -> the minimum stands out: at most ``0.8`` times both the cost at
+            zero offset and the curve's median. A flat curve (people barely moving) does not
+            identify an offset, and its minimum is noise.
     """
 
     offsets: dict[str, float]
     reference: str
     cost: dict[str, float]
     frames_used: dict[str, int]
+    curves: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    distinct: dict[str, bool] = field(default_factory=dict)
 
 
 def _nearest(sorted_times: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -195,7 +202,9 @@ def estimate_offsets(
         max_offset_s: offsets searched in ``[-max_offset_s, max_offset_s]``, one reference
             frame apart, then refined by a parabola through the best and its neighbours.
         max_frames: at most this many reference frames (evenly spread) vote, for speed.
-        min_frames: an offset needs this many frames with people in both views to count.
+        min_frames: an offset needs this many frames with people in both views, and at least
+            half as many as the best-covered offset, to count (a shift that leaves few frames
+            overlapping must not win on a lucky few).
 
     Returns:
         :class:`OffsetEstimate`. A camera that never shares a person with the reference
@@ -212,6 +221,8 @@ def estimate_offsets(
     steps = np.arange(-int(np.ceil(max_offset_s / period)), int(np.ceil(max_offset_s / period)) + 1)
     picks = np.unique(np.linspace(0, t_ref.size - 1, min(max_frames, t_ref.size)).astype(np.int64))
     offsets, costs, used = {ref: 0.0}, {ref: 0.0}, {ref: int(picks.size)}
+    curves: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    distinct: dict[str, bool] = {ref: True}
     for name in names:
         if name == ref:
             continue
@@ -230,8 +241,10 @@ def estimate_offsets(
             counts[s] = len(vals)
             if len(vals) >= min_frames:
                 curve[s] = float(np.median(vals))
+        curve[counts < 0.5 * counts.max(initial=0)] = np.inf
+        curves[name] = (steps * period, curve.copy())
         if not np.isfinite(curve).any():
-            offsets[name], costs[name], used[name] = 0.0, float("inf"), 0
+            offsets[name], costs[name], used[name], distinct[name] = 0.0, float("inf"), 0, False
             continue
         b = int(np.argmin(curve))
         frac = 0.0
@@ -241,4 +254,8 @@ def estimate_offsets(
                 frac = float(np.clip(0.5 * (curve[b - 1] - curve[b + 1]) / denom, -0.5, 0.5))
         offsets[name] = float((steps[b] + frac) * period)
         costs[name], used[name] = float(curve[b]), int(counts[b])
-    return OffsetEstimate(offsets, ref, costs, used)
+        zero = curve[steps == 0][0] if np.any(steps == 0) else np.inf
+        finite = curve[np.isfinite(curve)]
+        distinct[name] = bool(curve[b] <= 0.8 * zero and curve[b] <= 0.8 * np.median(finite)) or (
+            steps[b] == 0 and curve[b] <= 0.8 * np.median(finite))
+    return OffsetEstimate(offsets, ref, costs, used, curves, distinct)

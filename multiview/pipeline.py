@@ -1,0 +1,343 @@
+"""The per-frame fusion pipeline, shared by offline reconstruction and the live teleop runtime.
+
+One frame: every camera's detections (SAM 3D Body predictions, camera frame) ->
+topology bridge (only the vertices the fusion network reads) -> cross-view association
+(:mod:`multiview.association`) -> one batch of people x camera slots -> the fusion model
+(world-frame orientation, pose, shape; root from the calibrated rays) -> identities over
+time (:class:`~multiview.association.Tracker`).
+
+Everything heavy is loaded once in :class:`FusionPipeline`; frames go through either
+
+* :meth:`FusionPipeline.fuse_frame`: one frame of :class:`~multiview.predictions.View` s,
+  tracked, for live use (the teleop runtime), or
+* :meth:`FusionPipeline.fuse_batch`: many frames of dense arrays at once (one network call
+  per ``batch_size`` people), for offline reconstruction, returning columnar :class:`FusedRows`.
+
+Camera slots are the rig's cameras in rig order: ``view_weights[c]`` and
+``detections[c]`` refer to ``rig.cameras[c]``.
+
+Example:
+    >>> pipe = FusionPipeline(rig, body, fusion, TopologyBridge.identity(body.num_vertices))  # doctest: +SKIP
+    >>> people = pipe.fuse_frame([views_cam0, views_cam1], timestamp=0.033)  # doctest: +SKIP
+    >>> people[0].joints.shape  # doctest: +SKIP
+    (24, 3)
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from calib.rig import Rig
+from fusion_model.fusion import FusionModel
+from fusion_model.rotations import matrix_to_axis_angle
+from multiview.association import DEFAULT_MAX_COST, Rays, Tracker, associate, rays_from_anchors
+from multiview.bridge import TopologyBridge
+from multiview.predictions import View
+
+ANCHOR_JOINTS = (0, 1, 2, 3, 4, 5, 6, 9, 12, 15, 16, 17)
+"""Joints (regressed from each detection's surface) whose rays associate detections across
+views: pelvis, hips, spine, knees, neck, head, shoulders. The trunk's joints move least under
+a monocular pose error; wrists and feet would add noise, not evidence."""
+
+
+@dataclass(frozen=True)
+class FusedPerson:
+    """One fused person in one frame, world frame (z up), metres.
+
+    Attributes:
+        person_id: identity, stable over time (-1 when the caller did not track).
+        timestamp: seconds.
+        global_orient: ``[3]`` axis-angle, world-from-body root rotation.
+        body_pose: ``[21, 3]`` axis-angle, joints 1..21 relative to their parents.
+        betas: ``[S]`` shape coefficients of the fusion model's body model.
+        transl: ``[3]`` metres, world; root joint = ``J_pelvis(betas) + transl``.
+        joints: ``[24, 3]`` metres, world frame, SMPL's order.
+        view_weights: ``[C]`` fusion weight per rig camera (0 where it did not see the person).
+        detections: ``[C]`` int, the detection index within each camera's list, -1 if none.
+    """
+
+    person_id: int
+    timestamp: float
+    global_orient: np.ndarray
+    body_pose: np.ndarray
+    betas: np.ndarray
+    transl: np.ndarray
+    joints: np.ndarray
+    view_weights: np.ndarray
+    detections: np.ndarray
+
+    @property
+    def num_views(self) -> int:
+        return int((self.detections >= 0).sum())
+
+    @property
+    def single_view(self) -> bool:
+        """Only one camera saw this person (orientation and depth are then monocular)."""
+        return self.num_views == 1
+
+
+@dataclass
+class FusedRows:
+    """Fused people of many frames, one row per (frame, person), columnar; world frame, metres.
+
+    Attributes:
+        frame: ``[R]`` int64 index of the row's frame in the batch given.
+        person_id: ``[R]`` int64 identity (-1 until tracked, see :meth:`FusionPipeline.track`).
+        global_orient: ``[R, 3]`` axis-angle, world. body_pose: ``[R, 21, 3]`` axis-angle.
+        betas: ``[R, S]``. transl: ``[R, 3]`` metres, world. joints: ``[R, 24, 3]`` metres, world.
+        view_weights: ``[R, C]``. detections: ``[R, C]`` int64 detection index per camera, -1 none.
+    """
+
+    frame: np.ndarray
+    person_id: np.ndarray
+    global_orient: np.ndarray
+    body_pose: np.ndarray
+    betas: np.ndarray
+    transl: np.ndarray
+    joints: np.ndarray
+    view_weights: np.ndarray
+    detections: np.ndarray
+
+    FIELDS = ("frame", "person_id", "global_orient", "body_pose", "betas", "transl", "joints",
+              "view_weights", "detections")
+
+    @property
+    def num_rows(self) -> int:
+        return int(self.frame.shape[0])
+
+    @classmethod
+    def empty(cls, num_cameras: int, num_betas: int) -> FusedRows:
+        z = np.zeros
+        return cls(z(0, np.int64), z(0, np.int64), z((0, 3), np.float32), z((0, 21, 3), np.float32),
+                   z((0, num_betas), np.float32), z((0, 3), np.float32), z((0, 24, 3), np.float32),
+                   z((0, num_cameras), np.float32), z((0, num_cameras), np.int64))
+
+    @classmethod
+    def concat(cls, parts: Sequence[FusedRows], frame_offsets: Sequence[int] | None = None) -> FusedRows:
+        """Rows of several batches; ``frame_offsets[i]`` is added to part ``i``'s frame indices."""
+        offs = list(frame_offsets) if frame_offsets is not None else [0] * len(parts)
+        kw = {f: np.concatenate([getattr(p, f) for p in parts]) for f in cls.FIELDS}
+        kw["frame"] = np.concatenate([p.frame + o for p, o in zip(parts, offs)])
+        return cls(**kw)
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return {f: getattr(self, f) for f in self.FIELDS}
+
+    def person(self, row: int, timestamp: float) -> FusedPerson:
+        return FusedPerson(int(self.person_id[row]), float(timestamp), self.global_orient[row], self.body_pose[row],
+                           self.betas[row], self.transl[row], self.joints[row], self.view_weights[row],
+                           self.detections[row])
+
+
+@dataclass
+class FrameArrays:
+    """Detections of F frames as dense per-camera arrays (what a capture track holds).
+
+    Attributes:
+        points_cam: per rig camera, ``[F, D_c, N, 3]`` float32 metres, camera frame (OpenCV),
+            the source topology of the bridge (``pred_vertices + pred_cam_t``).
+        valid: per rig camera, ``[F, D_c]`` bool, a detection is present in that slot.
+    """
+
+    points_cam: list[np.ndarray]
+    valid: list[np.ndarray]
+
+
+@dataclass
+class PipelineCounts:
+    """Problems the pipeline met, counted (reported once each by the caller)."""
+
+    counts: Counter = field(default_factory=Counter)
+
+    def add(self, what: str, n: int = 1) -> None:
+        if n:
+            self.counts[what] += int(n)
+
+    def problems(self) -> list[str]:
+        return [f"{what}: {n}" for what, n in sorted(self.counts.items())]
+
+
+class FusionPipeline:
+    """Views of a frame in, fused world-frame bodies out (see module doc).
+
+    Args:
+        rig: the calibrated cameras; their order is the view-slot order.
+        fusion_model: a trained :class:`~fusion_model.fusion.FusionModel` (it holds its body model).
+        bridge: source topology -> the body model's (``TopologyBridge.from_mhr(...)`` for SAM 3D
+            Body's MHR meshes, ``TopologyBridge.identity(V)`` for body-topology input).
+        max_cost: metres, association threshold (see :mod:`multiview.association`).
+        batch_size: people per network call offline.
+        tracker: identity tracker for :meth:`fuse_frame` (default :class:`Tracker()`).
+    """
+
+    def __init__(self, rig: Rig, fusion_model: FusionModel, bridge: TopologyBridge, *,
+                 max_cost: float = DEFAULT_MAX_COST, batch_size: int = 4096, tracker: Tracker | None = None) -> None:
+        if bridge.num_target != fusion_model.body.num_vertices:
+            raise ValueError(
+                f"bridge '{bridge.name}' maps to {bridge.num_target} vertices but the fusion model's body "
+                f"({fusion_model.body.kind}) has {fusion_model.body.num_vertices}")
+        self.rig, self.fusion = rig, fusion_model.eval()
+        self.body = fusion_model.body
+        self.bridge = bridge
+        indices = fusion_model.indices.cpu().numpy()
+        self._sub_bridge = bridge.subset(indices)
+        self._anchor_regressor = fusion_model.regressor[list(ANCHOR_JOINTS)].double().cpu().numpy()  # [K, n]
+        self.max_cost, self.batch_size = float(max_cost), int(batch_size)
+        self.tracker = tracker or Tracker()
+        dt = self.body.dtype
+        self._R = torch.as_tensor(rig.R_cam_from_world, dtype=dt)
+        self._t = torch.as_tensor(rig.t_cam_from_world, dtype=dt)
+        self.report = PipelineCounts()
+
+    @property
+    def num_cameras(self) -> int:
+        return len(self.rig)
+
+    @property
+    def num_source_vertices(self) -> int:
+        return int(self.bridge.num_source)
+
+    # ------------------------------------------------------------------ live
+    def fuse_frame(self, views_per_camera: Sequence[Sequence[View]], timestamp: float) -> list[FusedPerson]:
+        """Fuse one frame and track identities (live use).
+
+        Args:
+            views_per_camera: per rig camera (rig order), its detections of this frame.
+            timestamp: seconds, increasing from call to call.
+
+        Returns:
+            one :class:`FusedPerson` per person seen by at least one camera, with stable ids.
+        """
+        frame = self.views_to_arrays([views_per_camera])
+        rows = self.fuse_batch(frame)
+        self.track(rows, np.array([timestamp], dtype=np.float64), self.tracker)
+        return [rows.person(r, timestamp) for r in range(rows.num_rows)]
+
+    def views_to_arrays(self, frames: Sequence[Sequence[Sequence[View]]]) -> FrameArrays:
+        """F frames of per-camera :class:`View` lists -> :class:`FrameArrays` (camera-frame points)."""
+        C = self.num_cameras
+        N = self.num_source_vertices
+        pts, valid = [], []
+        for c in range(C):
+            D = max((len(f[c]) for f in frames), default=0)
+            p = np.zeros((len(frames), D, N, 3), np.float32)
+            v = np.zeros((len(frames), D), bool)
+            for k, f in enumerate(frames):
+                if len(f) != C:
+                    raise ValueError(f"frame {k}: expected detections for {C} cameras {self.rig.names}, got {len(f)}")
+                for d, view in enumerate(f[c]):
+                    if view.num_vertices != N:
+                        raise ValueError(f"{view.source or 'view'}: {view.num_vertices} vertices, the bridge "
+                                         f"'{self.bridge.name}' expects {N}")
+                    p[k, d], v[k, d] = view.vertices_cam, True
+            pts.append(p)
+            valid.append(v)
+        return FrameArrays(pts, valid)
+
+    # --------------------------------------------------------------- offline
+    def fuse_batch(self, frames: FrameArrays) -> FusedRows:
+        """Fuse F frames at once (untracked: ``person_id`` -1; see :meth:`track`).
+
+        Detections holding NaN or inf are dropped and counted in :attr:`report`.
+        """
+        C = self.num_cameras
+        if len(frames.points_cam) != C:
+            raise ValueError(f"expected arrays for {C} cameras {self.rig.names}, got {len(frames.points_cam)}")
+        F = frames.valid[0].shape[0] if C else 0
+        sub, valid = [], []
+        for c in range(C):
+            s_c, v_c = self.subsample(c, frames.points_cam[c], frames.valid[c])
+            sub.append(s_c)
+            valid.append(v_c)
+        groups = self._associate(sub, valid, F)
+        rows = [(f, g) for f in range(F) for g in groups[f]]
+        if not rows:
+            return FusedRows.empty(C, self.body.num_betas)
+        n = self._sub_bridge.num_target
+        out = []
+        for a in range(0, len(rows), self.batch_size):
+            chunk = rows[a:a + self.batch_size]
+            B = len(chunk)
+            pts = np.zeros((B, C, n, 3), np.float32)
+            det = np.full((B, C), -1, np.int64)
+            for b, (f, g) in enumerate(chunk):
+                for c, d in g:
+                    pts[b, c] = sub[c][f, d]
+                    det[b, c] = d
+            mask = torch.as_tensor(det >= 0)
+            with torch.no_grad():
+                fused = self.fusion.fuse(torch.as_tensor(pts), self._R, self._t, mask)
+            go = matrix_to_axis_angle(fused.global_orient).float().numpy()
+            bp = matrix_to_axis_angle(fused.body_pose).float().numpy()
+            o = fused.numpy()
+            out.append(FusedRows(np.array([f for f, _ in chunk], np.int64), np.full(B, -1, np.int64), go, bp,
+                                 o["betas"], o["transl"], o["joints"], o["view_weights"], det))
+        return FusedRows.concat(out)
+
+    def subsample(self, camera: int, points_cam: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bridge one camera's detections to the network's vertex subsample.
+
+        Args:
+            camera: rig index.
+            points_cam: ``[F, D, Ns, 3]`` metres, camera frame, source topology.
+            valid: ``[F, D]`` bool.
+
+        Returns:
+            ``[F, D, n, 3]`` float32 (zeros where invalid) and the updated ``valid``: detections
+            holding NaN or inf are dropped and counted in :attr:`report`.
+        """
+        p, v = points_cam, np.array(valid, dtype=bool)
+        if p.shape[:2] != v.shape or (p.size and p.shape[2] != self.num_source_vertices):
+            raise ValueError(f"camera '{self.rig[camera].name}': points {list(p.shape)} and valid {list(v.shape)} "
+                             f"do not match [F, D, {self.num_source_vertices}, 3] / [F, D]")
+        s = np.zeros(v.shape + (self._sub_bridge.num_target, 3), np.float32)
+        if v.any():
+            x = torch.from_numpy(np.ascontiguousarray(p[v], dtype=np.float32))
+            s[v] = self._sub_bridge(x).numpy()
+        bad = v & ~np.isfinite(s).all(axis=(-1, -2))
+        self.report.add(f"camera '{self.rig[camera].name}': detections with NaN/inf points (dropped)", int(bad.sum()))
+        v &= ~bad
+        s[~v] = 0.0
+        return s, v
+
+    def anchor_rays(self, camera: int, sub: np.ndarray, valid: np.ndarray) -> list[Rays]:
+        """Per frame, the anchor :class:`Rays` of one camera's valid detections (``sub`` from :meth:`subsample`)."""
+        a = np.einsum("kn,fdnc->fdkc", self._anchor_regressor, sub)  # [F, D, K, 3] camera frame
+        return [rays_from_anchors(self.rig, camera, a[f][valid[f]]) for f in range(sub.shape[0])]
+
+    def _associate(self, sub: list[np.ndarray], valid: list[np.ndarray], F: int) -> list[list[list[tuple[int, int]]]]:
+        """Per frame, the people as lists of ``(camera, detection)``."""
+        C = self.num_cameras
+        counts = np.stack([v.sum(axis=1) for v in valid], axis=1) if C else np.zeros((F, 0), int)
+        many = np.flatnonzero(counts.sum(axis=1) > 1)
+        rays = [self.anchor_rays(c, sub[c][many], valid[c][many]) for c in range(C)]
+        out: list[list[list[tuple[int, int]]]] = []
+        k = 0
+        for f in range(F):
+            slots = [np.flatnonzero(valid[c][f]) for c in range(C)]
+            if counts[f].sum() <= 1:  # nobody, or one detection: nothing to match
+                out.append([[(c, int(slots[c][0]))] for c in range(C) if counts[f, c]])
+                continue
+            local = associate([rays[c][k] for c in range(C)], self.max_cost)
+            k += 1
+            # Indices among the frame's valid detections -> slot indices.
+            out.append([[(c, int(slots[c][d])) for c, d in g] for g in local])
+        return out
+
+    @staticmethod
+    def track(rows: FusedRows, timestamps: np.ndarray, tracker: Tracker) -> None:
+        """Assign stable ids to ``rows`` in place, frame by frame in time order, with ``tracker``.
+
+        ``timestamps[k]`` is the time of batch frame ``k``; the pelvis joint is tracked.
+        """
+        order = np.argsort(rows.frame, kind="stable")
+        frames = rows.frame[order]
+        starts = np.flatnonzero(np.r_[True, frames[1:] != frames[:-1]]) if len(frames) else np.zeros(0, np.int64)
+        for a, b in zip(starts, np.r_[starts[1:], len(frames)]):
+            idx = order[a:b]
+            rows.person_id[idx] = tracker.update(rows.joints[idx, 0], float(timestamps[frames[a]]))

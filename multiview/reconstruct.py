@@ -1,0 +1,507 @@
+"""Offline multi-view reconstruction: a recorded capture in, world-frame body motion out.
+
+Stages (see ``docs/reconstruction.md``):
+
+1. **Open** the capture (:func:`multiview.capture.read_capture`; the packed layout is
+   memory-mapped, so only the frames a chunk touches are read) and its rig; cameras whose
+   names the rig lacks are left out and reported.
+2. **Sync** (:mod:`multiview.sync`): with ``sync="auto"`` a constant clock offset per camera
+   is estimated from the data and applied when it is at least half a frame and its cost
+   minimum is distinct (:class:`multiview.sync.OffsetEstimate`); then all frames are laid on
+   one uniform timeline.
+3. **Fuse** the timeline in chunks of ``chunk_frames`` slots with
+   :meth:`multiview.pipeline.FusionPipeline.fuse_batch`. Each finished chunk is written
+   atomically to ``<work>/chunk_NNNNNN.npz``; ``<work>/manifest.json`` records a key of
+   everything that determines the result (capture, rig, body, weights, settings), so a run
+   that was interrupted resumes with the chunks already done and gives the identical result.
+   Chunks are independent: ``workers > 1`` fuses them in local processes.
+4. **Track** identities over the whole timeline (:class:`multiview.association.Tracker`),
+   **smooth** and fill short gaps (:mod:`multiview.smoothing`), and write the
+   :class:`~multiview.result.Result` (never NaN; invalid frames are zeros with ``valid``
+   False). Problems (bad frames, missing cameras, unmatched or disordered timestamps,
+   long gaps) are reported once each with counts and stored in the result's metadata.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from collections import Counter
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from calib.rig import Rig
+from fusion_model.body import BodyModel, load_body_model
+from fusion_model.checkpoint import DEFAULT, WEIGHTS_DIR, load_fusion_model
+from fusion_model.fusion import FusionModel
+from multiview.association import DEFAULT_MAX_COST, Rays, Tracker
+from multiview.bridge import TopologyBridge
+from multiview.capture import Capture, CaptureError, read_capture
+from multiview.pipeline import FrameArrays, FusedRows, FusionPipeline
+from multiview.result import Result
+from multiview.smoothing import DEFAULT_MAX_GAP, DEFAULT_WINDOW_S, smooth_result
+from multiview.sync import FrameMatch, estimate_offsets, match_frames
+
+WORK_FORMAT = "mvfuse-reconstruct-work"
+SYNC_MODES = ("auto", "timestamps")
+
+
+class ReconstructError(ValueError):
+    """A capture that cannot be reconstructed (no usable camera, no rig); names the file."""
+
+
+@dataclass(frozen=True)
+class ReconstructConfig:
+    """Settings of a reconstruction (all of them enter the resume key).
+
+    Attributes:
+        chunk_frames: timeline slots per chunk (memory and resume granularity).
+        fps: timeline rate; default the slowest camera's.
+        sync: ``"auto"`` (estimate clock offsets from the data) or ``"timestamps"`` (trust them).
+        max_offset_s: offsets searched in ``[-max_offset_s, max_offset_s]``.
+        max_cost: association threshold, metres.
+        track_distance: metres a person may move between frames and keep its id.
+        track_missing_s: seconds an unseen person keeps its id.
+        smooth_window_s: smoothing window in seconds (0: no smoothing; gaps are still filled).
+        max_gap: longest gap (frames) filled by interpolation.
+        batch_size: people per network call.
+    """
+
+    chunk_frames: int = 512
+    fps: float | None = None
+    sync: str = "auto"
+    max_offset_s: float = 1.0
+    max_cost: float = DEFAULT_MAX_COST
+    track_distance: float = 0.6
+    track_missing_s: float = 1.0
+    smooth_window_s: float = DEFAULT_WINDOW_S
+    max_gap: int = DEFAULT_MAX_GAP
+    batch_size: int = 4096
+
+    def __post_init__(self) -> None:
+        if self.sync not in SYNC_MODES:
+            raise ValueError(f"sync must be one of {SYNC_MODES}, got '{self.sync}'")
+        if self.chunk_frames < 1:
+            raise ValueError(f"chunk_frames must be >= 1, got {self.chunk_frames}")
+
+
+@dataclass
+class ReconstructionReport:
+    """What a reconstruction did.
+
+    Attributes:
+        result: the reconstruction.
+        path: where it was written (``None`` if not written).
+        problems: one line per kind of problem, with counts.
+        offsets: camera -> clock offset applied, seconds.
+        chunks, chunks_reused: chunks in the run, and how many came from an earlier run.
+        fuse_seconds: wall time of the fusion stage in this run (excludes reading the capture).
+        frames_fused: timeline slots fused in this run.
+    """
+
+    result: Result
+    path: Path | None
+    problems: list[str]
+    offsets: dict[str, float]
+    chunks: int
+    chunks_reused: int
+    fuse_seconds: float
+    frames_fused: int
+
+    def summary(self) -> dict[str, object]:
+        r = self.result
+        return {
+            "result": str(self.path) if self.path else None, "frames": r.num_frames, "people": r.num_people,
+            "cameras": list(r.camera_names), "fps": r.fps, "offsets_s": self.offsets,
+            "valid_person_frames": int(r.valid.sum()), "single_view_person_frames": int((r.valid & r.single_view).sum()),
+            "filled_person_frames": int(r.filled.sum()), "chunks": self.chunks, "chunks_reused": self.chunks_reused,
+            "fuse_seconds": round(self.fuse_seconds, 3),
+            "fused_frames_per_s": round(self.frames_fused / self.fuse_seconds, 1) if self.fuse_seconds > 0 else None,
+            "problems": self.problems,
+        }
+
+
+def _file_digest(path: Path, h: "hashlib._Hash") -> None:
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+
+
+def _weights_path(model: str | Path) -> Path:
+    p = WEIGHTS_DIR / DEFAULT if str(model) == DEFAULT else Path(model)
+    if p.is_dir():
+        p = p / "model"
+    return p.with_suffix(".safetensors")
+
+
+@dataclass
+class _Models:
+    body: BodyModel
+    fusion: FusionModel
+    bridge: TopologyBridge
+
+
+def load_models(capture: Capture, *, body: str | Path | None = None, model: str | Path = DEFAULT,
+                mhr_mapping: str | Path | None = None, mhr_mesh: str | Path | None = None) -> _Models:
+    """Body model, fusion weights and the topology bridge the capture's predictions need."""
+    fusion = load_fusion_model(model, body)
+    bm = fusion.body
+    meta = capture.meta
+    where = f"{capture.root}/capture.toml" if capture.root else "capture"
+    if meta.topology == "body":
+        n = meta.num_vertices or bm.num_vertices
+        if n != bm.num_vertices:
+            raise ReconstructError(f"{where}: topology 'body' with {n} vertices, but the body model "
+                                   f"({bm.kind}) has {bm.num_vertices}; pass --body with the model it was made for")
+        bridge = TopologyBridge.identity(bm.num_vertices)
+    else:
+        if mhr_mapping is None:
+            raise ReconstructError(
+                f"{where}: predictions are MHR meshes; pass the MHR->body mapping (--mhr-mapping "
+                "mhr2smpl_mapping.npz and --mhr-mesh mhr_face_mask.ply, from the public MHR repository, "
+                "tools/mhr_smpl_conversion/assets/)")
+        bridge = TopologyBridge.from_mhr(mhr_mapping, mhr_mesh)
+    return _Models(bm, fusion, bridge)
+
+
+class Reconstruction:
+    """One capture's reconstruction, planned into resumable chunks (see module doc).
+
+    Args:
+        capture_dir: the capture directory.
+        out: the result ``.npz`` to write.
+        rig: a rig file overriding the capture's (any format ``calib.io.load_rig`` reads).
+        body: body model file (default: the one the weights were trained for, the stand-in).
+        model: fusion weights (``"default"``: the shipped weights).
+        config: :class:`ReconstructConfig`.
+        work_dir: chunk folder (default ``<out>.work``); kept on failure for resuming.
+        mhr_mapping, mhr_mesh: MHR -> body bridge assets for MHR-topology captures.
+        offsets: camera -> known clock offset (seconds, added to its timestamps); skips the
+            estimation of ``sync="auto"``.
+    """
+
+    def __init__(self, capture_dir: str | Path, out: str | Path, *, rig: str | Path | None = None,
+                 body: str | Path | None = None, model: str | Path = DEFAULT,
+                 config: ReconstructConfig = ReconstructConfig(), work_dir: str | Path | None = None,
+                 mhr_mapping: str | Path | None = None, mhr_mesh: str | Path | None = None,
+                 offsets: dict[str, float] | None = None, progress: bool = False) -> None:
+        self.args = dict(capture_dir=str(capture_dir), out=str(out), rig=None if rig is None else str(rig),
+                         body=None if body is None else str(body), model=str(model), config=config,
+                         work_dir=None if work_dir is None else str(work_dir),
+                         mhr_mapping=None if mhr_mapping is None else str(mhr_mapping),
+                         mhr_mesh=None if mhr_mesh is None else str(mhr_mesh), offsets=offsets)
+        self.config = config
+        self.out = Path(out)
+        self.work = Path(work_dir) if work_dir is not None else self.out.with_name(self.out.name + ".work")
+        self.notes: list[str] = []  # problems whose line carries its own counts
+        self.counts: Counter = Counter()  # problems counted here
+        self.capture = read_capture(capture_dir, load_rig=rig is None, progress=progress)
+        self.rig = self._rig(rig)
+        self.models = load_models(self.capture, body=body, model=model, mhr_mapping=mhr_mapping, mhr_mesh=mhr_mesh)
+        self.pipeline = FusionPipeline(self.rig, self.models.fusion, self.models.bridge,
+                                       max_cost=config.max_cost, batch_size=config.batch_size)
+        for b in self.capture.bad:
+            self.counts[f"camera '{b.camera}': unusable prediction ({b.key or 'file'}: {b.reason})"] += 1
+        self.match = self._sync(offsets)
+        self.notes.extend(self.match.problems())
+        T = self.match.num_frames
+        self.num_chunks = (T + config.chunk_frames - 1) // config.chunk_frames
+        self.key = self._key()
+        self._prepare_work()
+
+    # ------------------------------------------------------------------ setup
+    def _rig(self, rig: str | Path | None) -> Rig:
+        from calib.io import load_rig
+
+        cap = self.capture
+        where = f"{cap.root}/capture.toml"
+        full = load_rig(rig) if rig is not None else cap.rig
+        if full is None:
+            raise ReconstructError(f"{where}: the capture names no rig (key 'rig'); pass --rig RIG "
+                                   "(calibrated reconstruction needs the cameras' poses)")
+        names = [n for n in cap.camera_names if n in full.names]
+        for n in cap.camera_names:
+            if n not in full.names:
+                self.notes.append(f"camera '{n}': not in the rig {full.names}; its {cap.tracks[n].num_frames} "
+                                  "frame(s) left out")
+        if not names:
+            raise ReconstructError(f"{where}: none of the capture's cameras {cap.camera_names} is in the rig "
+                                   f"{rig or cap.meta.rig} (it has {full.names}); check the camera names")
+        return full.subset(names)
+
+    def _times(self) -> dict[str, np.ndarray]:
+        return {n: np.asarray(self.capture.tracks[n].timestamps, dtype=np.float64) for n in self.rig.names}
+
+    def _sync(self, known: dict[str, float] | None) -> FrameMatch:
+        cfg = self.config
+        times = self._times()
+        offsets = {n: float((known or {}).get(n, 0.0)) for n in times}
+        if known is None and cfg.sync == "auto" and len(times) > 1:
+            rays = {}
+            for c, n in enumerate(self.rig.names):
+                tr = self.capture.tracks[n]
+                pick = np.unique(np.linspace(0, tr.num_frames - 1, min(300, tr.num_frames)).astype(np.int64))
+                pts, valid = self._read(n, pick)
+                sub, v = self.pipeline.subsample(c, pts, valid)
+                per_frame = self.pipeline.anchor_rays(c, sub, v)
+                # Frames not sampled see nobody: they do not vote.
+                cam = self.rig[c]
+                empty = Rays(cam.center, np.zeros((0, 1, 3)), np.zeros((0, 3)))
+                full = [empty] * tr.num_frames
+                for k, i in enumerate(pick):
+                    full[i] = per_frame[k]
+                rays[n] = full
+            est = estimate_offsets(times, rays, max_offset_s=cfg.max_offset_s)
+            period = 1.0 / match_frames(times).fps
+            for n in times:
+                o = est.offsets[n]
+                if abs(o) >= 0.5 * period and est.distinct[n]:
+                    offsets[n] = o
+                    self.notes.append(f"camera '{n}': clock offset {o * 1e3:+.1f} ms found from the data (applied)")
+                elif abs(o) >= 0.5 * period:
+                    self.notes.append(f"camera '{n}': the data do not single out a clock offset (best "
+                                      f"{o * 1e3:+.1f} ms is not distinct); timestamps kept")
+        self.offsets = offsets
+        return match_frames(times, fps=cfg.fps, offsets=offsets)
+
+    def _key(self) -> str:
+        h = hashlib.sha256()
+        cap = self.capture
+        h.update(json.dumps({"cfg": asdict(self.config), "cams": self.rig.names, "offsets": self.offsets},
+                            sort_keys=True, default=str).encode())
+        if cap.root is not None:
+            _file_digest(cap.root / "capture.toml", h)
+        for n in self.rig.names:
+            tr = cap.tracks[n]
+            h.update(np.ascontiguousarray(tr.timestamps).tobytes())
+            h.update(np.ascontiguousarray(tr.valid).tobytes())
+            # The bytes of one frame in 64 (sampled) stand in for the predictions' content.
+            for i in np.unique(np.linspace(0, tr.num_frames - 1, min(64, tr.num_frames)).astype(np.int64)):
+                h.update(np.ascontiguousarray(tr.vertices[i]).tobytes())
+                h.update(np.ascontiguousarray(tr.cam_t[i]).tobytes())
+        for cam in self.rig:
+            h.update(np.concatenate([cam.K.ravel(), cam.dist, cam.R.ravel(), cam.t]).tobytes())
+        h.update(self.models.body.fingerprint.encode())
+        w = _weights_path(self.args["model"])
+        if w.exists():
+            _file_digest(w, h)
+        h.update(self.models.bridge.name.encode())
+        return h.hexdigest()[:32]
+
+    def _prepare_work(self) -> None:
+        manifest = self.work / "manifest.json"
+        if manifest.exists():
+            try:
+                old = json.loads(manifest.read_text())
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                old = {}
+            if old.get("key") != self.key or old.get("format") != WORK_FORMAT:
+                shutil.rmtree(self.work)
+        self.work.mkdir(parents=True, exist_ok=True)
+        if not manifest.exists():
+            doc = {"format": WORK_FORMAT, "key": self.key, "chunks": self.num_chunks,
+                   "chunk_frames": self.config.chunk_frames, "capture": self.args["capture_dir"],
+                   "cameras": self.rig.names, "frames": self.match.num_frames}
+            tmp = manifest.with_suffix(".tmp")
+            tmp.write_text(json.dumps(doc, indent=1))
+            os.replace(tmp, manifest)
+
+    def problems(self) -> list[str]:
+        """Every problem met so far, one line each, with counts."""
+        return list(dict.fromkeys(self.notes)) + [f"{k}: {n}" for k, n in sorted(self.counts.items()) if n]
+
+    # ----------------------------------------------------------------- chunks
+    def chunk_path(self, i: int) -> Path:
+        return self.work / f"chunk_{i:06d}.npz"
+
+    def pending(self) -> list[int]:
+        """Chunks not finished yet (by this or an earlier, interrupted run)."""
+        return [i for i in range(self.num_chunks) if not self.chunk_path(i).exists()]
+
+    def _read(self, camera: str, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Frames ``frames`` (-1: none) of a camera -> ``[n, P, N, 3]`` camera-frame points, ``[n, P]`` valid."""
+        tr = self.capture.tracks[camera]
+        frames = np.asarray(frames, dtype=np.int64)
+        have = frames >= 0
+        P, N = tr.num_persons, tr.num_vertices
+        pts = np.zeros((len(frames), P, N, 3), np.float32)
+        valid = np.zeros((len(frames), P), bool)
+        if have.any():
+            rows = frames[have]
+            pts[have] = np.asarray(tr.vertices[rows], dtype=np.float32) + np.asarray(tr.cam_t[rows], np.float32)[:, :, None]
+            valid[have] = np.asarray(tr.valid[rows])
+        return pts, valid
+
+    def run_chunk(self, i: int) -> Path:
+        """Fuse chunk ``i`` and write its file atomically; returns the path."""
+        cs = self.config.chunk_frames
+        a, b = i * cs, min((i + 1) * cs, self.match.num_frames)
+        pts, valid = [], []
+        for c, n in enumerate(self.rig.names):
+            p, v = self._read(n, self.match.index[a:b, c])
+            pts.append(p)
+            valid.append(v)
+        before = Counter(self.pipeline.report.counts)
+        rows = self.pipeline.fuse_batch(FrameArrays(pts, valid))
+        delta = self.pipeline.report.counts - before
+        path = self.chunk_path(i)
+        tmp = path.with_name(path.stem + ".tmp.npz")
+        np.savez(tmp, start=np.int64(a), problem_keys=np.array(list(delta), dtype=str),
+                 problem_counts=np.array(list(delta.values()), dtype=np.int64), **rows.to_arrays())
+        os.replace(tmp, path)
+        return path
+
+    def run(self, *, workers: int = 1, progress: bool = True) -> tuple[int, float, int]:
+        """Fuse every pending chunk; returns (chunks reused, fusion seconds, frames fused).
+
+        ``workers > 1`` fuses chunks in that many local processes, each with
+        ``cores / workers`` torch threads.
+        """
+        todo = self.pending()
+        reused = self.num_chunks - len(todo)
+        cs = self.config.chunk_frames
+        frames = sum(min((i + 1) * cs, self.match.num_frames) - i * cs for i in todo)
+        bar = tqdm(total=self.match.num_frames, initial=self.match.num_frames - frames, unit="frame",
+                   desc="reconstruct", disable=not progress, leave=False)
+        t0 = time.perf_counter()
+        if workers <= 1 or len(todo) <= 1:
+            for i in todo:
+                self.run_chunk(i)
+                bar.update(min((i + 1) * cs, self.match.num_frames) - i * cs)
+        else:
+            threads = max(1, (os.cpu_count() or 1) // workers)
+            with ProcessPoolExecutor(workers, initializer=_worker_init, initargs=({**self.args, "offsets": self.offsets}, threads)) as pool:
+                for i in pool.map(_worker_chunk, todo):
+                    bar.update(min((i + 1) * cs, self.match.num_frames) - i * cs)
+        bar.close()
+        return reused, time.perf_counter() - t0, frames
+
+    # ----------------------------------------------------------------- finish
+    def load_rows(self) -> FusedRows:
+        """All chunks' rows, in timeline order (every chunk must be done)."""
+        missing = self.pending()
+        if missing:
+            raise ReconstructError(f"{self.work}: chunks {missing[:5]}{'...' if len(missing) > 5 else ''} not done")
+        parts, starts = [], []
+        for i in range(self.num_chunks):
+            with np.load(self.chunk_path(i)) as z:
+                parts.append(FusedRows(**{f: z[f] for f in FusedRows.FIELDS}))
+                starts.append(int(z["start"]))
+                for k, v in zip(z["problem_keys"], z["problem_counts"]):
+                    self.counts[str(k)] += int(v)
+        return FusedRows.concat(parts, starts)
+
+    def assemble(self, rows: FusedRows) -> Result:
+        """Track identities over the timeline and lay the rows into a (raw, unsmoothed) :class:`Result`."""
+        cfg = self.config
+        ts = self.match.timestamps
+        tracker = Tracker(max_distance=cfg.track_distance, max_missing_s=cfg.track_missing_s)
+        FusionPipeline.track(rows, ts, tracker)
+        ids = np.unique(rows.person_id)
+        P, T, C, S = len(ids), self.match.num_frames, len(self.rig), self.models.body.num_betas
+        col = np.searchsorted(ids, rows.person_id)
+        z = np.zeros
+        valid, single = z((P, T), bool), z((P, T), bool)
+        go, bp, betas = z((P, T, 3), np.float32), z((P, T, 21, 3), np.float32), z((P, T, S), np.float32)
+        transl, joints, vw = z((P, T, 3), np.float32), z((P, T, 24, 3), np.float32), z((P, T, C), np.float32)
+        f = rows.frame
+        valid[col, f] = True
+        single[col, f] = (rows.detections >= 0).sum(axis=1) == 1
+        go[col, f], bp[col, f], betas[col, f] = rows.global_orient, rows.body_pose, rows.betas
+        transl[col, f], joints[col, f], vw[col, f] = rows.transl, rows.joints, rows.view_weights
+        empty = int((~valid.any(axis=0)).sum())
+        if empty:
+            self.notes.append(f"{empty} of {T} frame(s) with nobody seen by any camera")
+        body = self.models.body
+        meta = {"capture": self.args["capture_dir"], "model": self.args["model"], "key": self.key,
+                "offsets_s": json.dumps(self.offsets)}
+        return Result(ts, tuple(self.rig.names), ids.astype(np.int64), valid, single, go, bp, betas, transl,
+                      joints, vw, body.kind, body.fingerprint, float(self.match.fps), meta)
+
+    def finish(self, *, keep_work: bool = False, write: bool = True) -> tuple[Result, list[str]]:
+        """Track, smooth, write the result; returns it and the problems (one line each, with counts)."""
+        raw = self.assemble(self.load_rows())
+        body = self.models.body
+
+        def joints_fn(go: np.ndarray, bp: np.ndarray, betas: np.ndarray, transl: np.ndarray) -> np.ndarray:
+            t = lambda a: torch.as_tensor(np.asarray(a), dtype=body.dtype)  # noqa: E731
+            with torch.no_grad():
+                return body.joints(t(go), t(bp), t(betas), t(transl), rotation="axis_angle").float().numpy()
+
+        result, report = smooth_result(raw, joints_fn, window_s=self.config.smooth_window_s,
+                                       max_gap=self.config.max_gap)
+        self.notes.extend(report.problems(result.fps))
+        if report.filled_frames:
+            self.notes.append(f"{report.filled_frames} person-frame(s) in short gaps filled by interpolation")
+        problems = self.problems()
+        result = replace(result, metadata={**result.metadata, "problems": json.dumps(problems)})
+        if write:
+            result.save(self.out)
+            if not keep_work:
+                shutil.rmtree(self.work, ignore_errors=True)
+        return result, problems
+
+
+_WORKER: Reconstruction | None = None
+
+
+def _worker_init(args: dict, threads: int) -> None:
+    global _WORKER
+    torch.set_num_threads(threads)
+    _WORKER = Reconstruction(**args)
+
+
+def _worker_chunk(i: int) -> int:
+    assert _WORKER is not None
+    _WORKER.run_chunk(i)
+    return i
+
+
+def reconstruct(capture_dir: str | Path, out: str | Path, *, rig: str | Path | None = None,
+                body: str | Path | None = None, model: str | Path = DEFAULT,
+                config: ReconstructConfig = ReconstructConfig(), workers: int = 1, progress: bool = True,
+                keep_work: bool = False, mhr_mapping: str | Path | None = None,
+                mhr_mesh: str | Path | None = None) -> ReconstructionReport:
+    """Reconstruct one capture into ``out`` (see module doc); resumes an interrupted run."""
+    rec = Reconstruction(capture_dir, out, rig=rig, body=body, model=model, config=config,
+                         mhr_mapping=mhr_mapping, mhr_mesh=mhr_mesh, progress=progress)
+    reused, seconds, frames = rec.run(workers=workers, progress=progress)
+    result, problems = rec.finish(keep_work=keep_work)
+    return ReconstructionReport(result, rec.out, problems, rec.offsets, rec.num_chunks, reused, seconds, frames)
+
+
+def _one(job: tuple[str, str, dict]) -> dict:
+    capture_dir, out, kw = job
+    return reconstruct(capture_dir, out, progress=False, **kw).summary()
+
+
+def reconstruct_many(captures: Sequence[str | Path], out_dir: str | Path, *, workers: int = 1,
+                     **kwargs: object) -> list[dict]:
+    """Reconstruct several captures into ``out_dir/<capture name>.npz``, ``workers`` at a time (local processes).
+
+    Returns each run's :meth:`ReconstructionReport.summary`, in the order given.
+    """
+    out_dir = Path(out_dir)
+    names = [Path(c).resolve().name for c in captures]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise ValueError(f"captures share folder names {dupes}: their results would collide in {out_dir}")
+    jobs = [(str(c), str(out_dir / f"{n}.npz"), dict(kwargs)) for c, n in zip(captures, names)]
+    if workers <= 1:
+        return [_one(j) for j in jobs]
+    with ProcessPoolExecutor(workers, initializer=torch.set_num_threads,
+                             initargs=(max(1, (os.cpu_count() or 1) // workers),)) as pool:
+        return list(pool.map(_one, jobs))
+
+
+__all__ = ["ReconstructConfig", "ReconstructionReport", "Reconstruction", "ReconstructError", "reconstruct",
+           "reconstruct_many", "load_models", "CaptureError"]

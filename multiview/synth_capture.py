@@ -1,0 +1,265 @@
+"""Synthetic captures with known truth (``mvfuse synth capture``, the demo, tests, benchmarks).
+
+A capture made here is written in the capture format exactly as a real recording would be
+(:func:`multiview.capture.write_capture`; stand-in topology, ``topology = "body"``), and its
+ground truth lies beside it in ``ground_truth/truth.npz``, named by ``capture.toml``'s
+``[ground_truth]`` table (``path``, ``format = "mvfuse-result"``): a
+:class:`~multiview.result.Result` of the true motion (world frame, true timestamps,
+``valid`` everywhere, ``view_weights`` zero) that :func:`multiview.result.load_result` reads.
+
+What is simulated, reusing ``fusion_model.synth``:
+
+* motion: clips of the procedural motion library (:func:`fusion_model.synth.motions.make_motion`)
+  placed in the world, feet on the floor; ``scenario="spread"`` puts the people side by side,
+  ``"crossing"`` makes two people walk past each other (0.5 m apart at the crossing);
+* rig: :func:`fusion_model.synth.rigs.random_rig` around the people;
+* per camera and frame, a SAM 3D Body-like monocular prediction from the error model
+  (:func:`fusion_model.synth.errors.apply_errors`: depth along the ray, rotation, per-joint pose,
+  shape and surface noise, leg swaps, missed views), with 2D keypoints and a box projected
+  through the true camera, in a random person order (the estimator's list order is no identity);
+* clocks: each camera's timestamps can be shifted (``clock_offsets``: seconds its clock is
+  ahead, so ``sync`` should find ``-offset``), jittered, and frames dropped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from calib import Camera, Rig
+from fusion_model.body import BodyModel, load_body_model
+from fusion_model.frames import WORLD_FROM_SMPL_NP
+from fusion_model.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from fusion_model.synth.errors import DEFAULT_ERRORS, ErrorModel, apply_errors
+from fusion_model.synth.motions import make_motion
+from fusion_model.synth.rigs import random_rig
+from multiview.capture import CameraTrack, write_capture
+from multiview.result import Result
+
+SCENARIOS = ("spread", "crossing")
+KINDS = ("walk", "wave", "squat", "reach", "arm_raise", "lunge", "bend", "wide_stance")
+TRUTH_PATH = "ground_truth/truth.npz"
+CHUNK = 256  # frames posed per body-model call (bounded memory on long captures)
+
+
+@dataclass(frozen=True)
+class SynthCaptureConfig:
+    """What to simulate (see module doc).
+
+    Attributes:
+        cameras: number of cameras (1-8). people: number of people. frames: frames per camera.
+        fps: frame rate. seed: random seed (the same seed gives the same capture).
+        scenario: ``"spread"`` or ``"crossing"`` (two people walking past each other).
+        errors: the monocular error model (``fusion_model.synth.errors``).
+        clock_offsets: camera index -> seconds its clock is ahead of the true time.
+        drop_prob: probability that a camera drops a frame (no timestamp, no file).
+        jitter_s: std of timestamp jitter, seconds.
+        layout: capture layout written (``per_frame``, ``per_person``, ``packed``).
+        file_format: prediction files of the file layouts (``pkl``, ``json``, ``npz``).
+        distance, height: camera placement ranges, metres.
+    """
+
+    cameras: int = 2
+    people: int = 1
+    frames: int = 90
+    fps: float = 30.0
+    seed: int = 0
+    scenario: str = "spread"
+    errors: ErrorModel = DEFAULT_ERRORS
+    clock_offsets: dict[int, float] = field(default_factory=dict)
+    drop_prob: float = 0.0
+    jitter_s: float = 0.0
+    layout: str = "per_frame"
+    file_format: str = "pkl"
+    distance: tuple[float, float] = (3.0, 4.5)
+    height: tuple[float, float] = (1.2, 2.2)
+
+    def __post_init__(self) -> None:
+        if self.scenario not in SCENARIOS:
+            raise ValueError(f"scenario must be one of {SCENARIOS}, got '{self.scenario}'")
+        if self.scenario == "crossing" and self.people != 2:
+            raise ValueError(f"scenario 'crossing' needs 2 people, got {self.people}")
+        if not 1 <= self.cameras <= 8 or self.people < 1 or self.frames < 2 or not self.fps > 0:
+            raise ValueError(f"need 1-8 cameras, >= 1 person, >= 2 frames, fps > 0; got {self.cameras}, "
+                             f"{self.people}, {self.frames}, {self.fps}")
+
+
+@dataclass(frozen=True)
+class SynthCapture:
+    """What :func:`synth_capture` wrote: the capture folder, its rig and its truth."""
+
+    root: Path
+    rig: Rig
+    truth: Result
+
+
+def _yaw(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    z, o = np.zeros_like(a), np.ones_like(a)
+    return np.stack([c, -s, z, s, c, z, z, z, o], -1).reshape(*np.shape(a), 3, 3)
+
+
+def _motions(cfg: SynthCaptureConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """True ``global_orient [P,T,3,3]`` (world), ``body_pose [P,T,21,3]`` axis-angle, floor ``xy [P,T,2]``."""
+    P, T = cfg.people, cfg.frames
+    go = np.zeros((P, T, 3, 3))
+    bp = np.zeros((P, T, 21, 3), np.float32)
+    xy = np.zeros((P, T, 2))
+    for p in range(P):
+        if cfg.scenario == "crossing":
+            m = make_motion("walk", T, rng, cfg.fps)
+            # Straight lines towards each other along x, 0.5 m apart in y; face the walking direction.
+            heading = 0.0 if p == 0 else np.pi
+            start = np.array([-1.6, 0.25]) if p == 0 else np.array([1.6, -0.25])
+            xy[p] = start + np.outer(np.linspace(0, 1, T), [3.2 if p == 0 else -3.2, 0.0])
+            root_rot = np.zeros_like(m.root_rot)
+            # Identity orientation faces -y; turn to face +x (p=0) or -x (p=1).
+            yaw = np.full(T, heading + np.pi / 2)
+        else:
+            m = make_motion(KINDS[rng.integers(len(KINDS))], T, rng, cfg.fps)
+            root_rot = m.root_rot
+            yaw0 = rng.uniform(0, 2 * np.pi)
+            yaw = np.full(T, yaw0)
+            path_world = np.stack([m.root_path[:, 0], -m.root_path[:, 1]], -1)  # SMPL (x, z) -> world (x, -y)
+            spread = 1.2 * (p - (P - 1) / 2)
+            xy[p] = np.array([spread, 0.0]) + (path_world - path_world.mean(0)) @ _yaw(np.array(yaw0))[:2, :2].T
+        R_body = axis_angle_to_matrix(torch.as_tensor(root_rot, dtype=torch.float64)).numpy()
+        go[p] = _yaw(yaw) @ WORLD_FROM_SMPL_NP @ R_body
+        bp[p] = m.body_pose
+    return go, bp, xy
+
+
+def _pose(body: BodyModel, go: np.ndarray, bp: np.ndarray, betas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices ``[B, V, 3]`` and joints ``[B, 24, 3]`` (world rotation, no translation), in chunks.
+
+    ``go [B, 3, 3]`` and ``bp [B, 21, 3, 3]`` are rotation matrices.
+    """
+    vs, js = [], []
+    t = lambda a: torch.as_tensor(np.asarray(a), dtype=body.dtype)  # noqa: E731
+    for a in range(0, len(go), CHUNK):
+        with torch.no_grad():
+            out = body(t(go[a:a + CHUNK]), t(bp[a:a + CHUNK]), t(betas[a:a + CHUNK]))
+        vs.append(out.vertices.numpy())
+        js.append(out.joints.numpy())
+    return np.concatenate(vs), np.concatenate(js)
+
+
+def make_rig(cfg: SynthCaptureConfig, rng: np.random.Generator, subject: np.ndarray) -> Rig:
+    """A random rig around ``subject`` (world metres) as a :class:`calib.Rig` named ``cam0..``."""
+    arr = random_rig(rng, cfg.cameras, subject=subject, distance=cfg.distance, height=cfg.height)
+    cams = tuple(Camera(f"cam{i}", int(arr.image_size[i, 0]), int(arr.image_size[i, 1]), arr.K[i], np.zeros(0),
+                        arr.R[i], arr.t[i]) for i in range(cfg.cameras))
+    return Rig(cams, "floor", {"source": f"mvfuse synth capture (seed {cfg.seed})"})
+
+
+def synth_capture(out: str | Path, config: SynthCaptureConfig = SynthCaptureConfig(),
+                  body: BodyModel | None = None, *, progress: bool = False) -> SynthCapture:
+    """Simulate and write a capture with its ground truth (see module doc)."""
+    cfg = config
+    body = body or load_body_model("standin")
+    rng = np.random.default_rng(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed + 104729)
+    P, T, C, S = cfg.people, cfg.frames, cfg.cameras, body.num_betas
+    go, bp, xy = _motions(cfg, rng)
+    betas = np.clip(rng.normal(0, 1.0, (P, min(S, 10))), -2.5, 2.5)
+    betas = np.concatenate([betas, np.zeros((P, S - betas.shape[1]))], 1).astype(np.float32)
+    rig = make_rig(cfg, rng, np.array([*xy[:, :, :].reshape(-1, 2).mean(0), 0.9]))
+    cam_R = torch.as_tensor(rig.R_cam_from_world, dtype=body.dtype)
+    centres = torch.as_tensor(rig.centers, dtype=body.dtype)
+
+    truth_go = np.zeros((P, T, 3), np.float32)
+    truth_transl = np.zeros((P, T, 3), np.float32)
+    truth_joints = np.zeros((P, T, 24, 3), np.float32)
+    # Per camera, per frame, per person slot (random order): the prediction.
+    N = body.num_vertices
+    verts = np.zeros((C, T, P, N, 3), np.float32)
+    cam_t = np.zeros((C, T, P, 3), np.float32)
+    kp3 = np.zeros((C, T, P, 24, 3), np.float32)
+    kp2 = np.zeros((C, T, P, 24, 2), np.float32)
+    bbox = np.zeros((C, T, P, 4), np.float32)
+    valid = np.zeros((C, T, P), bool)
+    order = np.stack([np.stack([rng.permutation(P) for _ in range(T)]) for _ in range(C)])  # [C, T, P] slot -> person
+    slot_of = np.argsort(order, axis=-1)  # [C, T, P] person -> slot
+    for p in range(P):
+        bp_mat = axis_angle_to_matrix(torch.as_tensor(bp[p], dtype=torch.float64)).numpy()
+        v0, j0 = _pose(body, go[p], bp_mat, np.repeat(betas[p:p + 1], T, 0))
+        transl = np.zeros((T, 3))
+        transl[:, :2] = xy[p] - j0[:, 0, :2]
+        transl[:, 2] = -v0[..., 2].min(axis=1)
+        joints = j0 + transl[:, None]
+        truth_go[p] = matrix_to_axis_angle(torch.as_tensor(go[p])).numpy()
+        truth_transl[p], truth_joints[p] = transl, joints
+        tt = lambda a: torch.as_tensor(np.asarray(a), dtype=body.dtype)  # noqa: E731
+        err = apply_errors(cfg.errors, tt(go[p]), axis_angle_to_matrix(tt(bp[p])), tt(np.repeat(betas[p:p + 1], T, 0)),
+                           tt(joints), cam_R.expand(T, C, 3, 3), centres.expand(T, C, 3), gen)
+        for c in range(C):
+            cam = rig[c]
+            vv, vj = _pose(body, err.global_orient[:, c].numpy(), err.body_pose[:, c].numpy(), err.betas[:, c].numpy())
+            pelvis = joints[:, 0]
+            ctr = cam.center
+            pred_pelvis = ctr + err.depth_scale[:, c, None].numpy() * (pelvis - ctr) + err.pelvis_offset[:, c].numpy()
+            shift = pred_pelvis - vj[:, 0]
+            noise = torch.randn(vv.shape, generator=gen, dtype=torch.float64).numpy() * cfg.errors.surface_m
+            vw = vv + shift[:, None] + noise
+            jw = vj + shift[:, None]
+            vc, jc = cam.to_cam(vw), cam.to_cam(jw)  # camera frame
+            root_c = jc[:, 0]
+            uv = (jc @ cam.K.T)
+            uv = uv[..., :2] / np.maximum(uv[..., 2:], 1e-6)
+            uvv = (vc @ cam.K.T)
+            uvv = uvv[..., :2] / np.maximum(uvv[..., 2:], 1e-6)
+            slots = slot_of[c, :, p]
+            ok = ~err.missed[:, c].numpy() & (vc[..., 2].min(axis=1) > 0.1)
+            ts = np.arange(T)
+            verts[c, ts, slots] = vc - root_c[:, None]
+            cam_t[c, ts, slots] = root_c
+            kp3[c, ts, slots] = jc - root_c[:, None]
+            kp2[c, ts, slots] = uv
+            bbox[c, ts, slots] = np.concatenate([uvv.min(axis=1), uvv.max(axis=1)], -1)
+            valid[c, ts, slots] = ok
+    # Person slots are filled in list order: move the valid ones to the front of each frame.
+    tracks = []
+    true_t = np.arange(T) / cfg.fps
+    for c in range(C):
+        keep = rng.uniform(size=T) >= cfg.drop_prob
+        keep[0] = True
+        frames = np.flatnonzero(keep)
+        times = true_t[frames] + float(cfg.clock_offsets.get(c, 0.0))
+        if cfg.jitter_s > 0:
+            times = times + rng.normal(0, cfg.jitter_s, len(frames))
+        first = np.argsort(~valid[c][frames], axis=1, kind="stable")  # valid slots first
+        take = lambda a: np.take_along_axis(a[frames], first.reshape(first.shape + (1,) * (a.ndim - 2)), axis=1)  # noqa: E731
+        n = len(frames)
+        tracks.append(CameraTrack(
+            name=rig[c].name, frame_ids=frames.astype(np.int64), timestamps=times.astype(np.float64),
+            vertices=take(verts[c]), cam_t=take(cam_t[c]), keypoints_3d=take(kp3[c]), keypoints_2d=take(kp2[c]),
+            bbox=take(bbox[c]), focal_length=np.full((n, P), rig[c].K[0, 0]), score=np.ones((n, P)),
+            valid=take(valid[c]),
+        ))
+    root = Path(out)
+    truth = Result(true_t, tuple(rig.names), np.arange(P, dtype=np.int64), np.ones((P, T), bool),
+                   np.zeros((P, T), bool), truth_go, bp.astype(np.float32), np.repeat(betas[:, None], T, 1),
+                   truth_transl, truth_joints, np.zeros((P, T, C), np.float32), body.kind, body.fingerprint,
+                   float(cfg.fps), {"source": "mvfuse synth capture", "seed": str(cfg.seed),
+                                    "scenario": cfg.scenario})
+    truth.save(root / TRUTH_PATH)
+    write_capture(root, tracks, layout=cfg.layout, file_format=cfg.file_format, fps=cfg.fps, rig=rig,
+                  topology="body", ground_truth={"path": TRUTH_PATH, "format": "mvfuse-result"},
+                  metadata={"source": "mvfuse synth capture", "seed": str(cfg.seed), "scenario": cfg.scenario,
+                            "body_model": f"{body.kind}:{body.fingerprint}"}, progress=progress)
+    return SynthCapture(root, rig, truth)
+
+
+def load_truth(capture_dir: str | Path) -> Result:
+    """The ground truth of a synthetic capture (``[ground_truth]`` in its ``capture.toml``)."""
+    from multiview.capture.layout import read_meta
+    from multiview.result import load_result
+
+    root = Path(capture_dir)
+    gt = read_meta(root).ground_truth
+    if not gt or "path" not in gt:
+        raise FileNotFoundError(f"{root / 'capture.toml'}: no [ground_truth] path (not a synthetic capture)")
+    return load_result(root / str(gt["path"]))
