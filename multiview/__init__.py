@@ -7,3 +7,5 @@ from multiview.predictions import load_prediction as load_prediction
 from multiview.capture import Capture as Capture
 from multiview.capture import read_capture as read_capture
 from multiview.capture import write_capture as write_capture
+from multiview.pipeline import FusedPerson as FusedPerson
+from multiview.pipeline import FusionPipeline as FusionPipeline
