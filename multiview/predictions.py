@@ -85,7 +85,7 @@ class View:
         person: index of the person within its image (order of the estimator's list; not an identity).
         source: where it came from, ``"path"`` or ``"path[person]"``.
         extra: the remaining numeric keys (``global_rot``, ``body_pose_params``, ...): floats as
-            float32, integers as int64, booleans as bool.
+            float32, integers and booleans as the file held them (JSON integers: int64).
     """
 
     vertices: np.ndarray  # [N, 3] m, relative to cam_t
@@ -213,9 +213,9 @@ def view_from_dict(
         if not isinstance(k, str):
             raise PredictionError(file, repr(k), "expected string keys")
         arr = _array(v, file, k)
-        # One dtype per kind, so every file format round-trips a view exactly.
-        kind = np.float32 if np.issubdtype(arr.dtype, np.floating) else np.int64 if arr.dtype != bool else bool
-        extra[k] = _frozen(np.array(arr, dtype=kind))
+        # Floats as float32 whatever the file held, so JSON (which has no dtypes) round-trips
+        # them exactly; integers keep their width (an estimator mask is uint8 and image-sized).
+        extra[k] = _frozen(np.array(arr, dtype=np.float32 if np.issubdtype(arr.dtype, np.floating) else arr.dtype))
     return View(
         vertices=core["pred_vertices"],
         cam_t=core["pred_cam_t"],

@@ -166,3 +166,18 @@ def test_evil_pickle_is_refused_without_running(tmp_path: Path) -> None:
 
     (tmp_path / "torch.pkl").write_bytes(pickle.dumps([{"pred_vertices": torch.zeros(3)}]))
     _expect(tmp_path / "torch.pkl", "", r"refusing to load 'torch\..*\.cpu\(\)\.numpy\(\)")
+
+
+def test_integer_extras_keep_their_width(tmp_path: Path) -> None:
+    d = _raw()
+    d["mask"] = np.zeros((89, 192), np.uint8)  # the estimator's mask when it ran with masks
+    d["mask"][10:20, 30:40] = 1
+    d["lhand_bbox"] = d["lhand_bbox"].astype(np.float64)
+    np.savez(tmp_path / "m.npz", **d)
+    (view,) = load_prediction(tmp_path / "m.npz")
+    assert view.extra["mask"].dtype == np.uint8 and view.extra["lhand_bbox"].dtype == np.float32
+    for suffix in (".pkl", ".npz"):
+        (back,) = load_prediction(save_prediction([view], tmp_path / f"again{suffix}"))
+        assert views_equal(view, back)
+    (js,) = load_prediction(save_prediction([view], tmp_path / "again.json"))
+    assert js.extra["mask"].dtype == np.int64 and np.array_equal(js.extra["mask"], view.extra["mask"])
