@@ -16,12 +16,15 @@ from __future__ import annotations
 import importlib
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from multiview.predictions import View, view_from_dict
 from multiview.teleop.sources import Frame
+
+if TYPE_CHECKING:
+    from multiview.capture import Capture
 
 ViewLookup = Callable[[int], Sequence[View]]
 """``frame_index -> views`` of one camera."""
@@ -38,6 +41,12 @@ class ReplayEstimator:
     def __init__(self, lookups: Mapping[str, ViewLookup], delay_s: float = 0.0) -> None:
         self.lookups = dict(lookups)
         self.delay_s = delay_s
+
+    @classmethod
+    def from_capture(cls, capture: "Capture", delay_s: float = 0.0) -> "ReplayEstimator":
+        """The predictions of a :class:`~multiview.capture.Capture`, by camera and track position
+        (the :attr:`Frame.index` of :func:`multiview.teleop.sources.capture_sources`)."""
+        return cls({name: capture.tracks[name].views for name in capture.camera_names}, delay_s)
 
     def estimate(self, frames: Sequence[Frame | None]) -> list[list[View] | None]:
         t0 = time.perf_counter()

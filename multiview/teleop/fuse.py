@@ -10,12 +10,16 @@ timestamp, and returns the fused people as world-frame :class:`PersonState` s.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from multiview.predictions import View
 from multiview.teleop.schema import PersonState
+
+if TYPE_CHECKING:
+    from multiview.pipeline import FusionPipeline
 
 FuseFn = Callable[[Sequence[Sequence[View]], float], Sequence[PersonState]]
 """``fuse(views_per_camera, timestamp_s) -> people`` (see module doc)."""
@@ -54,3 +58,17 @@ def person_state(person_id: int, global_orient: np.ndarray, body_pose: np.ndarra
 def person_is_finite(p: PersonState) -> bool:
     """True when every array of ``p`` is finite (the runtime drops the others)."""
     return all(np.all(np.isfinite(a)) for a in p.arrays().values())
+
+
+def pipeline_fuse(pipeline: "FusionPipeline") -> FuseFn:
+    """The shared per-frame :class:`~multiview.pipeline.FusionPipeline` as a :data:`FuseFn`.
+
+    The pipeline tracks identities across calls (its tracker), so ``person_id`` is stable.
+    """
+
+    def fuse(views: Sequence[Sequence[View]], timestamp: float) -> list[PersonState]:
+        return [person_state(p.person_id, p.global_orient, p.body_pose, p.betas, p.transl, p.joints,
+                             p.view_weights, single_view=p.single_view)
+                for p in pipeline.fuse_frame(views, timestamp)]
+
+    return fuse

@@ -98,6 +98,7 @@ class FrameMatcher:
         self._stalled = [False] * len(self.cameras)
         self._last_emitted_ts = float("-inf")
         self._started: float | None = None
+        self._ended: set[str] = set()
 
     def add(self, frame: Frame) -> list[FrameSet]:
         """Take one frame; returns the sets it completes (usually zero or one)."""
@@ -123,6 +124,10 @@ class FrameMatcher:
         q.append(_Pending(frame, ts, t_host))
         return self._match(frame.host_time)
 
+    def mark_ended(self, camera: str) -> None:
+        """``camera`` reached the end of its stream: no more waiting for it, and no stall fault."""
+        self._ended.add(camera)
+
     def poll(self, now: float) -> list[FrameSet]:
         """Emit what waited long enough (call a few times per frame period)."""
         return self._match(now)
@@ -132,8 +137,8 @@ class FrameMatcher:
         # A camera not heard from yet gets stall_s from the first frame of any camera to show up.
         since = self._started if self._started is not None else now
         for i, c in enumerate(self.cameras):
-            ok = now - max(self._last_arrival[i], since) <= self.stall_s
-            if not ok and not self._stalled[i] and self._last_arrival[i] > float("-inf"):
+            ok = now - max(self._last_arrival[i], since) <= self.stall_s and c not in self._ended
+            if not ok and not self._stalled[i] and self._last_arrival[i] > float("-inf") and c not in self._ended:
                 self._stalled[i] = True
                 self.stats.faults.report(f"camera_stalled:{c}", f"no frame for {self.stall_s * 1e3:.0f} ms")
             live.append(ok)

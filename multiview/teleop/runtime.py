@@ -165,6 +165,7 @@ class TeleopRuntime:
                     pass
                 continue
             except EndOfStream:
+                self.matcher.mark_ended(src.name)
                 self._ended.add(src.name)
                 return
             if frame is None:

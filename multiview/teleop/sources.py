@@ -27,9 +27,13 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from multiview.capture import Capture
 
 
 class SourceDisconnected(ConnectionError):
@@ -350,6 +354,41 @@ class ReplaySource:
 
     def close(self) -> None:
         self._opened = False
+
+
+def capture_sources(capture: "Capture", speed: float = 1.0, loop: bool = False,
+                    faults: dict[str, ReplayFaults] | None = None) -> list[ReplaySource]:
+    """One :class:`ReplaySource` per camera of a :class:`~multiview.capture.Capture`, in view order.
+
+    Frames report their position in the camera's track as :attr:`Frame.index` (what
+    :meth:`ReplayEstimator.from_capture` looks up) and carry the recorded image when the
+    capture names an ``images`` folder (``<frame:06d>.jpg|.png``).
+    """
+    faults = faults or {}
+    out = []
+    for name in capture.camera_names:
+        track = capture.tracks[name]
+        folder = capture.media_path(name, "images")
+        out.append(ReplaySource(name, np.asarray(track.timestamps, float), np.arange(track.num_frames),
+                                load_image=None if folder is None else _image_loader(folder, track.frame_ids),
+                                speed=speed, loop=loop, faults=faults.get(name, ReplayFaults())))
+    return out
+
+
+def _image_loader(folder: Path, frame_ids: np.ndarray) -> Callable[[int], np.ndarray]:
+    import cv2
+
+    def load(t: int) -> np.ndarray:
+        for ext in (".jpg", ".png", ".jpeg"):
+            path = folder / f"{int(frame_ids[t]):06d}{ext}"
+            if path.is_file():
+                bgr = cv2.imread(str(path))
+                if bgr is None:
+                    raise SourceDisconnected(f"{path}: unreadable image")
+                return bgr[..., ::-1].copy()
+        raise SourceDisconnected(f"{folder}: no image for frame {int(frame_ids[t])}")
+
+    return load
 
 
 def parse_source_spec(spec: str) -> tuple[str, list[str]]:

@@ -136,14 +136,21 @@ class RuntimeStats:
         import matplotlib.pyplot as plt
 
         with self._lock:
-            items = [(k, h.counts.copy(), h.n) for k, h in sorted(self.histograms.items()) if h.n]
+            items = [(k, h.counts.copy(), h.n, h.min, h.max) for k, h in sorted(self.histograms.items()) if h.n]
         fig, ax = plt.subplots(figsize=(8, 4.5))
-        centres = np.sqrt(_EDGES_MS[1:] * _EDGES_MS[:-1])
-        for name, counts, n in items:
-            ax.step(centres, counts[1:-1] / n, where="mid", label=f"{name} (n={n})")
+        group = 6  # 6 bins of 2% -> about 20 bins per decade: readable with a few hundred samples
+        edges = _EDGES_MS[::group]
+        lo, hi = np.inf, 0.0
+        for name, counts, n, mn, mx in items:
+            inner = counts[1:-1]
+            inner = np.add.reduceat(inner, np.arange(0, len(inner), group))[: len(edges) - 1]
+            ax.stairs(inner / n, edges, label=f"{name} (n={n})")
+            lo, hi = min(lo, mn), max(hi, mx)
+        if items:
+            ax.set_xlim(max(lo / 2, _EDGES_MS[0]), hi * 2)
         ax.set_xscale("log")
         ax.set_xlabel("latency [ms]")
-        ax.set_ylabel("fraction of samples per 2% bin")
+        ax.set_ylabel("fraction of samples per bin")
         ax.set_title("mvfuse teleop: per-stage latency")
         ax.legend(fontsize=8)
         ax.grid(True, which="both", alpha=0.3)

@@ -1,0 +1,178 @@
+"""``mvfuse teleop``: live two-camera fusion streamed at a fixed rate over ZMQ."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from multiview.cli import add_subcommand
+from multiview.teleop.publisher import DEFAULT_ENDPOINT, PROTOCOLS
+
+ESTIMATORS = ("replay", "sam3d")
+
+
+@dataclass
+class TeleopSetup:
+    """What :func:`build_runtime` assembled (the CLI runs it; tests and the demo reuse it)."""
+
+    runtime: object  # TeleopRuntime
+    rig: object  # calib.Rig
+    description: str
+
+
+def _load_rig(path: str | None, fallback=None):  # noqa: ANN001, ANN202 - calib.Rig | None
+    from calib import load_rig
+
+    if path is not None:
+        return load_rig(path)
+    if fallback is None:
+        raise ValueError("--rig is required (the capture names no rig)")
+    return fallback
+
+
+def _pipeline(rig, topology: str, args: argparse.Namespace):  # noqa: ANN001, ANN202
+    from fusion_model.checkpoint import load_fusion_model
+    from multiview.bridge import TopologyBridge
+    from multiview.pipeline import FusionPipeline
+
+    fusion = load_fusion_model(args.model, args.body)
+    if topology == "body":
+        bridge = TopologyBridge.identity(fusion.body.num_vertices)
+    else:
+        if args.mhr_mapping is None:
+            raise ValueError("MHR predictions need --mhr-mapping mhr2smpl_mapping.npz and --mhr-mesh mhr_face_mask.ply "
+                             "(public MHR repository, tools/mhr_smpl_conversion/assets/)")
+        bridge = TopologyBridge.from_mhr(args.mhr_mapping, args.mhr_mesh)
+    return FusionPipeline(rig, fusion, bridge)
+
+
+def build_runtime(args: argparse.Namespace) -> TeleopSetup:
+    """Sources, estimator, fusion pipeline, publisher and runtime from the parsed options."""
+    from multiview.teleop.estimator import ReplayEstimator, Sam3dBodyEstimator
+    from multiview.teleop.filters import BodyFilterParams, OneEuroParams
+    from multiview.teleop.fuse import pipeline_fuse
+    from multiview.teleop.publisher import PoseBuffer, StreamPublisher
+    from multiview.teleop.runtime import RuntimeConfig, TeleopRuntime
+    from multiview.teleop.sources import ReplayFaults, capture_sources, live_sources, parse_source_spec
+
+    kind, items = parse_source_spec(args.source)
+    estimator_name = args.estimator or ("replay" if kind == "replay" else "sam3d")
+    if kind == "replay":
+        from multiview.capture import read_capture
+
+        capture = read_capture(items[0], progress=False)
+        rig = _load_rig(args.rig, capture.rig)
+        missing = [n for n in rig.names if n not in capture.camera_names]
+        if missing:
+            raise ValueError(f"{items[0]}: the rig's cameras {missing} are not in the capture ({capture.camera_names})")
+        faults = ReplayFaults(jitter_s=args.jitter, drop_prob=args.drop, seed=args.seed)
+        by_name = {s.name: s for s in capture_sources(capture, speed=args.speed, loop=args.loop,
+                                                        faults={n: faults for n in capture.camera_names})}
+        sources = [by_name[n] for n in rig.names]
+        topology = capture.meta.topology
+    else:
+        rig = _load_rig(args.rig)
+        sources = live_sources(kind, items, rig.names)
+        capture = None
+        topology = "mhr"
+    if estimator_name == "replay":
+        if capture is None:
+            raise ValueError("--estimator replay needs --source replay:DIR (recorded predictions)")
+        estimator = ReplayEstimator.from_capture(capture, delay_s=args.estimator_delay)
+    else:
+        if args.sam3d_checkpoint is None:
+            raise ValueError("--estimator sam3d needs --sam3d-checkpoint (and --sam3d-mhr)")
+        estimator = Sam3dBodyEstimator.from_package(args.sam3d_checkpoint, args.sam3d_mhr,
+                                                    {c.name: c.K for c in rig}, device=args.device)
+    pipeline = _pipeline(rig, topology, args)
+    filt = None if args.no_filter else BodyFilterParams(
+        position=OneEuroParams(args.filter_min_cutoff, args.filter_beta),
+        rotation=OneEuroParams(args.filter_min_cutoff, args.filter_beta / 2))
+    config = RuntimeConfig(tolerance_s=args.tolerance, stale_after_s=args.stale_after, hold_s=args.hold, filter=filt)
+    pub = StreamPublisher(PoseBuffer(args.stale_after, args.hold), args.publish, rate_hz=args.rate, lag_s=args.lag,
+                          protocol=args.protocol, camera_names=tuple(rig.names), person=args.person)
+    runtime = TeleopRuntime(sources, estimator, pipeline_fuse(pipeline), pub, config)
+    desc = (f"{len(sources)} cameras {rig.names} from {args.source}, estimator {estimator_name}, "
+            f"{args.protocol} at {args.rate:g} Hz on {pub.endpoint} (lag {args.lag * 1e3:.0f} ms)")
+    return TeleopSetup(runtime, rig, desc)
+
+
+def _run(args: argparse.Namespace) -> int:
+    for name, v in (("--rate", args.rate), ("--speed", args.speed)):
+        if v <= 0:
+            raise ValueError(f"{name} must be > 0, got {v}")
+    if args.duration is not None and args.duration <= 0:
+        raise ValueError(f"--duration must be > 0, got {args.duration}")
+    logging.basicConfig(level=logging.WARNING, format="mvfuse teleop: %(message)s")
+    setup = build_runtime(args)
+    print(f"mvfuse teleop: {setup.description}", file=sys.stderr)
+    live = (lambda stats: print(f"[stats] {stats.live_line()}", file=sys.stderr, flush=True)) if args.stats else None
+    summary = setup.runtime.run(args.duration, on_second=live)
+    out = args.stats_out or ("teleop_stats.json" if args.stats else None)
+    if out is not None:
+        out = Path(out)
+        setup.runtime.stats.save(out, out.with_suffix(".png"))
+        print(f"mvfuse teleop: stats saved to {out} and {out.with_suffix('.png')}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        c = summary["counters"]
+        print(f"mvfuse teleop: fused {c.get('fused_frames', 0)} frame sets, published {c.get('published', 0)} "
+              f"messages; faults {summary['faults'] or 'none'}", file=sys.stderr)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = add_subcommand(
+        sub, "teleop", "fuse live cameras and stream the bodies at a fixed rate over ZMQ",
+        "mvfuse teleop --source replay:demo_capture --estimator replay --publish tcp://127.0.0.1:5556 --duration 10 --stats")
+    p.add_argument("--rig", help="rig file (any format `mvfuse rig formats` lists); default: the capture's rig")
+    p.add_argument("--source", required=True,
+                   help="replay:DIR (a capture, at its real pace) | camera:0,1 (device indices or RTSP URLs) | "
+                        "video:A.mp4,B.mp4 | realsense:SERIAL0,SERIAL1; cameras in rig order")
+    p.add_argument("--estimator", choices=ESTIMATORS, default=None,
+                   help="replay: the capture's recorded predictions; sam3d: SAM 3D Body on the images "
+                        "(default: replay for replay sources, else sam3d)")
+    p.add_argument("--publish", default=DEFAULT_ENDPOINT, help=f"ZMQ endpoint to bind (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--protocol", choices=PROTOCOLS, default="mvfuse",
+                   help="mvfuse (docs/stream_schema.md) or sonic-v2 (GR00T-WholeBodyControl SONIC, topic 'pose')")
+    p.add_argument("--person", type=int, default=None, help="sonic-v2: the person id to send (default: lowest id)")
+    p.add_argument("--rate", type=float, default=50.0, help="publish rate in Hz, independent of the cameras (default 50)")
+    p.add_argument("--lag", type=float, default=0.05,
+                   help="seconds the stream trails capture, to interpolate between fused frames (default 0.05; "
+                        "raise it to the estimator's latency + one frame period)")
+    p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C or the replay ends)")
+    p.add_argument("--stats", action="store_true", help="print per-stage latency and counters every second")
+    p.add_argument("--stats-out", default=None,
+                   help="save stats at exit to this JSON (+ .png histogram); default teleop_stats.json with --stats")
+    p.add_argument("--json", action="store_true", help="print the run's summary as one JSON object at exit")
+    g = p.add_argument_group("timing and faults")
+    g.add_argument("--tolerance", type=float, default=0.012, help="max timestamp difference within a frame set, s")
+    g.add_argument("--stale-after", type=float, default=0.15, help="mark held poses stale after this many s")
+    g.add_argument("--hold", type=float, default=0.5, help="report no person after this many s without a fused frame")
+    g = p.add_argument_group("live filter (One Euro)")
+    g.add_argument("--no-filter", action="store_true", help="stream the fused poses unfiltered")
+    g.add_argument("--filter-min-cutoff", type=float, default=2.0, help="Hz at rest (default 2)")
+    g.add_argument("--filter-beta", type=float, default=4.0, help="cutoff increase per m/s (default 4)")
+    g = p.add_argument_group("fusion model")
+    g.add_argument("--model", default="default", help="fusion weights (default: shipped weights for the stand-in body)")
+    g.add_argument("--body", default=None, help="body model file the weights were trained for (default: stand-in)")
+    g.add_argument("--mhr-mapping", default=None, help="mhr2smpl_mapping.npz, for MHR predictions")
+    g.add_argument("--mhr-mesh", default=None, help="mhr_face_mask.ply, for MHR predictions")
+    g = p.add_argument_group("replay source")
+    g.add_argument("--speed", type=float, default=1.0, help="replay speed factor (default 1: real pace)")
+    g.add_argument("--loop", action="store_true", help="start the recording over at its end")
+    g.add_argument("--jitter", type=float, default=0.0, help="inject up to this many s of delivery jitter per frame")
+    g.add_argument("--drop", type=float, default=0.0, help="inject frame drops with this probability")
+    g.add_argument("--seed", type=int, default=0, help="seed of injected jitter and drops")
+    g.add_argument("--estimator-delay", type=float, default=0.0,
+                   help="replay estimator: seconds each call takes, to rehearse a real estimator's latency")
+    g = p.add_argument_group("SAM 3D Body estimator")
+    g.add_argument("--sam3d-checkpoint", default=None, help="SAM 3D Body checkpoint file")
+    g.add_argument("--sam3d-mhr", default=None, help="MHR assets folder SAM 3D Body needs")
+    g.add_argument("--device", default=None, help="torch device for SAM 3D Body (default: cuda if available)")
+    p.set_defaults(func=_run)

@@ -1,0 +1,105 @@
+"""The teleop runtime with the real per-frame fusion pipeline: `mvfuse teleop` on a synthetic
+capture streams the poses `mvfuse reconstruct` computes for that capture (up to the filter)."""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from multiview.cli import build_parser
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def capture_and_model(tmp_path_factory):
+    from multiview.synth_capture import SynthCaptureConfig, synth_capture
+
+    root = tmp_path_factory.mktemp("teleop_pipe")
+    synth_capture(root / "cap", SynthCaptureConfig(cameras=2, people=1, frames=45, seed=4))
+    try:
+        from fusion_model.checkpoint import load_fusion_model
+
+        load_fusion_model("default")
+        model = "default"
+    except FileNotFoundError:
+        # Consistency between the live and the offline path does not depend on the weights:
+        # without the shipped ones, a fixed-seed untrained network serves both.
+        import torch
+
+        from fusion_model.body import load_body_arrays, load_body_model
+        from fusion_model.checkpoint import save_checkpoint
+        from fusion_model.fusion import FusionModel
+        from fusion_model.network import FusionNet, NetworkConfig
+        from fusion_model.train import default_indices
+
+        torch.manual_seed(0)
+        arrays = load_body_arrays("standin")
+        net = FusionModel(FusionNet(NetworkConfig()), load_body_model("standin"), default_indices(arrays, 1000),
+                          arrays=arrays)
+        model = str(save_checkpoint(root / "model" / "model", net)[0].with_suffix(""))
+    return root / "cap", model
+
+
+def _teleop(cap, model, extra: list[str]) -> list:
+    from multiview.cli.teleop import build_runtime
+    from multiview.teleop.subscriber import StreamSubscriber
+
+    args = build_parser().parse_args(["teleop", "--source", f"replay:{cap}", "--model", model,
+                                      "--publish", "tcp://127.0.0.1:*", *extra])
+    setup = build_runtime(args)
+    rt = setup.runtime
+    sub = StreamSubscriber(rt.publisher.endpoint)
+    time.sleep(0.25)
+    got, stop = [], threading.Event()
+
+    def collect() -> None:
+        while not stop.is_set():
+            r = sub.recv(0.1)
+            if r is not None:
+                got.append(r)
+
+    th = threading.Thread(target=collect, daemon=True)
+    th.start()
+    summary = rt.run(duration_s=3.0)
+    stop.set()
+    th.join()
+    sub.close()
+    return got, summary
+
+
+def _reference_error(result, msg) -> list[float]:
+    """Per streamed person: the smallest joint error to the offline result interpolated at msg.timestamp."""
+    t = result.timestamps
+    k = int(np.clip(np.searchsorted(t, msg.timestamp, side="right") - 1, 0, len(t) - 2))
+    a = float(np.clip((msg.timestamp - t[k]) / (t[k + 1] - t[k]), 0.0, 1.0))
+    J = result.joints.astype(np.float64)
+    cands = [(1 - a) * J[i, k] + a * J[j, k + 1] for i in np.flatnonzero(result.valid[:, k])
+             for j in np.flatnonzero(result.valid[:, k + 1])]
+    return [min(float(np.abs(p.joints - c).max()) for c in cands) for p in msg.people]
+
+
+def test_stream_matches_reconstruct(capture_and_model, tmp_path):
+    from multiview.reconstruct import ReconstructConfig, reconstruct
+
+    cap, model = capture_and_model
+    result = reconstruct(cap, tmp_path / "rec", model=model, progress=False,
+                         config=ReconstructConfig(sync="timestamps", smooth_window_s=0.0)).result
+    # Unfiltered: the stream is the offline per-frame fusion, interpolated in time.
+    got, summary = _teleop(cap, model, ["--no-filter"])
+    assert summary["faults"] == {} or set(summary["faults"]) <= {"camera_stalled:cam0", "camera_stalled:cam1"}
+    msgs = [r.message for r in got if r.message.people and not r.message.stale]
+    assert len(msgs) > 50 and not any(r.has_nan() for r in got)
+    err = np.array([e for m in msgs for e in _reference_error(result, m)])
+    assert np.percentile(err, 95) < 1e-3, err.max()
+    span = got[-1].recv_time - got[0].recv_time
+    assert len(got) >= 0.95 * 50 * span
+    # Filtered: within the One Euro filter's lag of the offline poses.
+    got, _ = _teleop(cap, model, [])
+    msgs = [r.message for r in got if r.message.people and not r.message.stale and r.message.timestamp > 0.3]
+    err = np.array([e for m in msgs for e in _reference_error(result, m)])
+    assert len(msgs) > 30 and np.median(err) < 0.05
