@@ -19,6 +19,7 @@ _COMMANDS: tuple[str, ...] = (
     "capture",
     "listen",
     "rig",
+    "teleop",
     "view",
 )
 
