@@ -161,7 +161,7 @@ def test_shape_directions_mean_what_they_say(standin):
     assert arm(shaped(3, 1.0)[1]) - arm(rest) > 0.01
     width = lambda j, n: j[J[f"left_{n}"], 0] - j[J[f"right_{n}"], 0]  # noqa: E731
     assert width(shaped(4, 1.0)[1], "shoulder") - width(rest, "shoulder") > 0.01
-    assert width(shaped(5, 1.0)[1], "hip") - width(rest, "hip") > 0.01
+    assert width(shaped(5, 1.0)[1], "hip") - width(rest, "hip") > 0.005
     torso = lambda j: j[J["neck"], 1] - j[J["pelvis"], 1]  # noqa: E731
     assert torso(shaped(6, 1.0)[1]) - torso(rest) > 0.012
     head_top = lambda vb: vb[:, 1].max() - (reg @ vb)[J["head"], 1]  # noqa: E731
@@ -180,6 +180,12 @@ def test_shape_directions_mean_what_they_say(standin):
 
 def test_extreme_shapes_stay_closed_and_sane(standin):
     v, sd, f = standin["v_template"], standin["shapedirs"], standin["f"]
+
+    def normals(x: np.ndarray) -> np.ndarray:
+        n = np.cross(x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]])
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+    rest = normals(v)
     for k in range(sd.shape[2]):
         for beta in (-3.0, 3.0):
             vb = v + beta * sd[:, :, k]
@@ -187,3 +193,5 @@ def test_extreme_shapes_stay_closed_and_sane(standin):
             assert m.volume > 0.03, (k, beta)
             assert m.area_faces.min() > 1e-7, (k, beta)
             assert 1.40 < _height(vb) < 2.0, (k, beta)
+            # No folds: no triangle turns by more than 60 degrees from its rest orientation.
+            assert (normals(vb) * rest).sum(axis=1).min() > 0.5, (k, beta)

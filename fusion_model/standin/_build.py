@@ -47,7 +47,7 @@ def build_standin() -> dict[str, np.ndarray]:
     regressor = joint_regressor(mesh.vertices)
     # The rings are mirror images of each other: average with the mirrored rows and columns.
     regressor = 0.5 * (regressor + regressor[list(MIRROR)][:, mesh.mirror])
-    shapedirs = _mirror_vectors(shape_directions(mesh.vertices, binding), mesh.mirror)
+    shapedirs = _mirror_vectors(shape_directions(mesh.vertices, mesh.faces, binding), mesh.mirror)
     kintree = np.stack([np.array(PARENTS, dtype=np.int64), np.arange(NUM_JOINTS, dtype=np.int64)])
     kintree[0, 0] = SMPL_ROOT_PARENT
     return {
