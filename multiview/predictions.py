@@ -99,6 +99,34 @@ class View:
     source: str = ""
     extra: Mapping[str, np.ndarray] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        # Shapes only: values were checked by view_from_dict (or by whoever built the arrays).
+        sizes: dict[str, int] = {}
+        for key, spec in (("vertices", ["N", 3]), ("cam_t", [3]), ("keypoints_3d", ["K", 3]),
+                          ("keypoints_2d", ["K", 2]), ("bbox", [4])):
+            arr = getattr(self, key)
+            check_shape(arr, spec, f"View.{key}")
+            for s, n in zip(spec, arr.shape):
+                if isinstance(s, str) and sizes.setdefault(s, n) != n:
+                    raise ValueError(f"View.{key}: {n} rows, keypoints_3d has {sizes[s]}")
+
+    @classmethod
+    def in_camera_frame(
+        cls,
+        vertices_cam: np.ndarray,
+        keypoints_3d_cam: np.ndarray,
+        keypoints_2d: np.ndarray,
+        bbox: np.ndarray,
+        **fields: Any,
+    ) -> View:
+        """A view from camera-frame points (metres, OpenCV axes), e.g. synthetic data; ``cam_t`` is zero.
+
+        ``fields``: the other :class:`View` fields (``focal_length``, ``score``, ``person``, ...).
+        """
+        f32 = [_frozen(np.array(a, dtype=np.float32)) for a in (vertices_cam, keypoints_3d_cam, keypoints_2d, bbox)]
+        return cls(vertices=f32[0], cam_t=_frozen(np.zeros(3, np.float32)), keypoints_3d=f32[1],
+                   keypoints_2d=f32[2], bbox=f32[3], **fields)
+
     @cached_property
     def vertices_cam(self) -> np.ndarray:
         """``[N, 3]`` float32 metres, camera frame (OpenCV axes): ``vertices + cam_t``."""

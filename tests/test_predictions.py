@@ -181,3 +181,15 @@ def test_integer_extras_keep_their_width(tmp_path: Path) -> None:
         assert views_equal(view, back)
     (js,) = load_prediction(save_prediction([view], tmp_path / "again.json"))
     assert js.extra["mask"].dtype == np.int64 and np.array_equal(js.extra["mask"], view.extra["mask"])
+
+
+def test_views_from_camera_frame_points_and_shape_checks() -> None:
+    raw = _raw()
+    v = View.in_camera_frame(raw["pred_vertices"] + raw["pred_cam_t"], raw["pred_keypoints_3d"] + raw["pred_cam_t"],
+                             raw["pred_keypoints_2d"], raw["bbox"], focal_length=F_PX, person=2)
+    np.testing.assert_array_equal(v.vertices_cam, raw["pred_vertices"] + raw["pred_cam_t"])
+    assert v.person == 2 and v.focal_length == F_PX and not v.cam_t.any()
+    with pytest.raises(ValueError, match=r"View.keypoints_2d: 69 rows"):
+        View.in_camera_frame(raw["pred_vertices"], raw["pred_keypoints_3d"], raw["pred_keypoints_2d"][:69], raw["bbox"])
+    with pytest.raises(ValueError, match=r"View.bbox: expected shape \[4\]"):
+        View.in_camera_frame(raw["pred_vertices"], raw["pred_keypoints_3d"], raw["pred_keypoints_2d"], raw["bbox"][:3])
