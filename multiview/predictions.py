@@ -181,7 +181,7 @@ def _checked(value: Any, file: str, key: str, spec: Sequence[int | str], sizes: 
         raise PredictionError(file, key, str(exc).removeprefix(f"{key}: ")) from None
     for s, n in zip(spec, arr.shape):
         if isinstance(s, str) and sizes.setdefault(s, n) != n:
-            raise PredictionError(file, key, f"expected {sizes[s]} rows ({s}) like the other keys, got {n}")
+            raise PredictionError(file, key, f"expected {sizes[s]} rows ({s}, as the other keys or the caller ask), got {n}")
     return _frozen(np.array(arr, dtype=np.float32))
 
 
@@ -217,13 +217,20 @@ def view_from_dict(
         PredictionError: a missing key, a wrong shape, NaN/inf, a non-numeric value, or
             a box whose corners are not ordered ``x1 <= x2, y1 <= y2``.
     """
-    file = str(source)
+    try:
+        return _view_from_dict(d, person, str(source), num_vertices, num_keypoints)
+    except PredictionError as exc:
+        raise PredictionError(exc.file, exc.key, f"person {person}: {exc.reason}") from None
+
+
+def _view_from_dict(d: Mapping[str, Any], person: int, file: str, num_vertices: int | None,
+                    num_keypoints: int | None) -> View:
     if not isinstance(d, Mapping):
-        raise PredictionError(file, "", f"person {person}: expected a dict of arrays, got {type(d).__name__}")
+        raise PredictionError(file, "", f"expected a dict of arrays, got {type(d).__name__}")
     d = {k: v for k, v in d.items() if v is not None}
     missing = [k for k in REQUIRED_KEYS if k not in d]
     if missing:
-        raise PredictionError(file, missing[0], f"missing (person {person}); a prediction needs {list(REQUIRED_KEYS)}")
+        raise PredictionError(file, missing[0], f"missing; a prediction needs {list(REQUIRED_KEYS)}")
     sizes: dict[str, int] = {}
     if num_vertices is not None:
         sizes["N"] = num_vertices
