@@ -21,6 +21,10 @@ _COMMANDS: tuple[str, ...] = (
     "rig",
     "teleop",
     "view",
+    "reconstruct",
+    "export",
+    "synth",
+    "demo",
 )
 
 EPILOG = """examples:
