@@ -74,6 +74,7 @@ class ReconstructConfig:
         smooth_window_s: smoothing window in seconds (0: no smoothing; gaps are still filled).
         max_gap: longest gap (frames) filled by interpolation.
         batch_size: people per network call.
+        cameras: use only these cameras (default: every capture camera the rig has).
     """
 
     chunk_frames: int = 512
@@ -86,6 +87,7 @@ class ReconstructConfig:
     smooth_window_s: float = DEFAULT_WINDOW_S
     max_gap: int = DEFAULT_MAX_GAP
     batch_size: int = 4096
+    cameras: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.sync not in SYNC_MODES:
@@ -229,6 +231,12 @@ class Reconstruction:
             raise ReconstructError(f"{where}: the capture names no rig (key 'rig'); pass --rig RIG "
                                    "(calibrated reconstruction needs the cameras' poses)")
         names = [n for n in cap.camera_names if n in full.names]
+        if self.config.cameras is not None:
+            unknown = [n for n in self.config.cameras if n not in names]
+            if unknown:
+                raise ReconstructError(f"{where}: cameras {unknown} asked for are not in both the capture "
+                                       f"{cap.camera_names} and the rig {full.names}")
+            names = [n for n in names if n in self.config.cameras]
         for n in cap.camera_names:
             if n not in full.names:
                 self.notes.append(f"camera '{n}': not in the rig {full.names}; its {cap.tracks[n].num_frames} "

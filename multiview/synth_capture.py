@@ -263,3 +263,108 @@ def load_truth(capture_dir: str | Path) -> Result:
     if not gt or "path" not in gt:
         raise FileNotFoundError(f"{root / 'capture.toml'}: no [ground_truth] path (not a synthetic capture)")
     return load_result(root / str(gt["path"]))
+
+
+@dataclass(frozen=True)
+class Accuracy:
+    """Errors of an estimate against the truth over the person-frames both have.
+
+    Attributes:
+        mpjpe_mm: root-aligned mean per-joint position error (24 joints), millimetres.
+        pa_mpjpe_mm: Procrustes-aligned MPJPE, millimetres.
+        root_mm: world-frame pelvis position error, millimetres.
+        orient_deg: global orientation error, degrees (``nan`` when the estimate has none).
+        frames: person-frames compared.
+    """
+
+    mpjpe_mm: float
+    pa_mpjpe_mm: float
+    root_mm: float
+    orient_deg: float
+    frames: int
+
+    def as_dict(self) -> dict[str, float | int | None]:
+        return {k: (None if isinstance(v, float) and not np.isfinite(v) else (round(v, 2) if isinstance(v, float) else v))
+                for k, v in self.__dict__.items()}
+
+
+def joint_accuracy(joints: np.ndarray, truth_joints: np.ndarray, orient: np.ndarray | None = None,
+                   truth_orient: np.ndarray | None = None) -> Accuracy:
+    """:class:`Accuracy` of ``[N, 24, 3]`` world joints (and optional ``[N, 3]`` axis-angle orientations)."""
+    from fusion_model.metrics import mpjpe, orientation_error_deg, pa_mpjpe
+
+    if len(joints) == 0:
+        nan = float("nan")
+        return Accuracy(nan, nan, nan, nan, 0)
+    j = torch.as_tensor(np.asarray(joints, np.float64))
+    g = torch.as_tensor(np.asarray(truth_joints, np.float64))
+    ori = float("nan")
+    if orient is not None and truth_orient is not None:
+        R = axis_angle_to_matrix(torch.as_tensor(np.asarray(orient, np.float64)))
+        Rt = axis_angle_to_matrix(torch.as_tensor(np.asarray(truth_orient, np.float64)))
+        ori = float(orientation_error_deg(R, Rt).mean())
+    return Accuracy(float(mpjpe(j, g).mean()) * 1e3, float(pa_mpjpe(j, g).mean()) * 1e3,
+                    float((j[:, 0] - g[:, 0]).norm(dim=-1).mean()) * 1e3, ori, int(len(joints)))
+
+
+def match_people(result: Result, truth: Result) -> dict[int, int]:
+    """Result person index -> truth person index, by median root distance (Hungarian); unmatched left out."""
+    from scipy.optimize import linear_sum_assignment
+
+    times = result.timestamps
+    k = np.clip(np.searchsorted(truth.timestamps, times - 0.5 / max(truth.fps, 1e-9)), 0, truth.num_frames - 1)
+    cost = np.full((result.num_people, truth.num_people), 1e6)
+    for p in range(result.num_people):
+        v = result.valid[p]
+        for q in range(truth.num_people):
+            if v.any():
+                cost[p, q] = float(np.median(np.linalg.norm(result.joints[p, v, 0] - truth.joints[q, k[v], 0], axis=-1)))
+    rows, cols = linear_sum_assignment(cost)
+    return {int(r): int(c) for r, c in zip(rows, cols) if cost[r, c] < 1.0}
+
+
+def result_accuracy(result: Result, truth: Result) -> Accuracy:
+    """:class:`Accuracy` of a reconstruction against a synthetic capture's truth.
+
+    Frames are matched by timestamp (nearest truth frame), people by :func:`match_people`;
+    only estimated, not gap-filled frames count.
+    """
+    k = np.clip(np.rint((result.timestamps - truth.timestamps[0]) * truth.fps).astype(np.int64), 0, truth.num_frames - 1)
+    js, gs, os_, gos = [], [], [], []
+    for p, q in match_people(result, truth).items():
+        v = result.valid[p] & ~result.filled[p]
+        js.append(result.joints[p, v])
+        gs.append(truth.joints[q, k[v]])
+        os_.append(result.global_orient[p, v])
+        gos.append(truth.global_orient[q, k[v]])
+    if not js:
+        return joint_accuracy(np.zeros((0, 24, 3)), np.zeros((0, 24, 3)))
+    return joint_accuracy(np.concatenate(js), np.concatenate(gs), np.concatenate(os_), np.concatenate(gos))
+
+
+def input_accuracy(capture_dir: str | Path, truth: Result, body: BodyModel) -> dict[str, Accuracy]:
+    """Per camera, the accuracy of its monocular input meshes (the single-view baseline).
+
+    Joints are regressed from each prediction's vertices by the body model's joint regressor,
+    taken to the world by the rig (which keeps the prediction's monocular depth); each
+    detection is compared with the nearest true person. No orientation (a mesh has none).
+    """
+    from multiview.capture import read_capture
+
+    cap = read_capture(capture_dir, progress=False)
+    if cap.meta.topology != "body":
+        raise ValueError(f"{capture_dir}: input accuracy needs body-topology predictions (synthetic captures)")
+    reg = body.J_regressor.double().numpy()
+    out = {}
+    for name in cap.camera_names:
+        tr, cam = cap.tracks[name], cap.rig[name]
+        k = np.clip(np.asarray(tr.frame_ids), 0, truth.num_frames - 1)  # synthetic frame ids are true frames
+        js, gs = [], []
+        for t, p in zip(*np.nonzero(np.asarray(tr.valid))):
+            pts = np.asarray(tr.vertices[t, p], np.float64) + np.asarray(tr.cam_t[t, p], np.float64)
+            j = cam.to_world(reg @ pts)
+            q = int(np.argmin(np.linalg.norm(truth.joints[:, k[t], 0] - j[0], axis=-1)))
+            js.append(j)
+            gs.append(truth.joints[q, k[t]])
+        out[name] = joint_accuracy(np.array(js).reshape(-1, 24, 3), np.array(gs).reshape(-1, 24, 3))
+    return out

@@ -1,0 +1,63 @@
+"""``mvfuse synth capture``: write a synthetic capture with its ground truth."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from multiview.cli import add_subcommand
+
+
+def _offset(text: str) -> tuple[int, float]:
+    try:
+        cam, secs = text.split("=")
+        return int(cam.removeprefix("cam")), float(secs)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected CAM=SECONDS (e.g. cam1=0.1), got '{text}'") from None
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = add_subcommand(sub, "synth", "synthesise data with known truth", "mvfuse synth capture -o demo/capture --cameras 2")
+    ssub = p.add_subparsers(dest="synth_command", metavar="WHAT")
+    c = ssub.add_parser(
+        "capture", help="a multi-camera capture of the stand-in body with SAM 3D Body-like errors and its truth",
+        description="Write a capture in the capture format (docs/capture_format.md) with its ground truth in "
+                    "ground_truth/truth.npz (a result file of the true motion; see docs/reconstruction.md).",
+        epilog="example:\n  mvfuse synth capture -o demo/capture --cameras 4 --people 2 --frames 120 --seed 3",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    c.add_argument("-o", "--out", required=True, help="capture directory to write")
+    c.add_argument("--cameras", type=int, default=2, help="number of cameras, 1-8 (default 2)")
+    c.add_argument("--people", type=int, default=1, help="number of people (default 1)")
+    c.add_argument("--frames", type=int, default=90, help="frames (default 90)")
+    c.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
+    c.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    c.add_argument("--scenario", choices=("spread", "crossing"), default="spread",
+                   help="spread: people side by side; crossing: two people walk past each other")
+    c.add_argument("--layout", choices=("per_frame", "per_person", "packed"), default="per_frame",
+                   help="capture layout (default per_frame, as a recording is usually saved)")
+    c.add_argument("--format", dest="file_format", choices=("pkl", "json", "npz"), default="pkl",
+                   help="prediction files of the file layouts (default pkl, the estimator's list of dicts)")
+    c.add_argument("--clock-offset", type=_offset, action="append", default=[], metavar="CAM=SECONDS",
+                   help="camera clock ahead of the true time by SECONDS (repeatable)")
+    c.add_argument("--drop", type=float, default=0.0, help="probability of a dropped frame per camera (default 0)")
+    c.add_argument("--json", action="store_true", help="print one JSON object")
+    c.set_defaults(func=run, _parser=c)
+
+
+def run(args: argparse.Namespace) -> int:
+    from multiview.synth_capture import SynthCaptureConfig, synth_capture
+
+    cfg = SynthCaptureConfig(cameras=args.cameras, people=args.people, frames=args.frames, fps=args.fps,
+                             seed=args.seed, scenario=args.scenario, layout=args.layout,
+                             file_format=args.file_format, clock_offsets=dict(args.clock_offset),
+                             drop_prob=args.drop)
+    sc = synth_capture(args.out, cfg, progress=not args.json)
+    info = {"capture": str(sc.root), "rig": str(sc.root / "rig.toml"), "truth": str(sc.root / "ground_truth/truth.npz"),
+            "cameras": sc.rig.names, "people": cfg.people, "frames": cfg.frames, "body_model": sc.truth.body_model}
+    if args.json:
+        print(json.dumps(info))
+    else:
+        print(f"wrote capture {info['capture']} ({len(sc.rig)} cameras, {cfg.people} people, {cfg.frames} frames, "
+              f"stand-in body)\n  rig   {info['rig']}\n  truth {info['truth']}")
+    return 0
