@@ -150,3 +150,27 @@ def test_opencv_stereo_pairs_baseline_and_agreement_with_stereo_calibrate():
     assert rotation_angle_deg(R.T @ R_cv) < 0.05
     assert np.linalg.norm(T - T_cv) < 0.01
     assert abs(res.rms_px - out[0]) < 0.02
+
+
+@pytest.mark.parametrize("model", ["pinhole", "fisheye"])
+def test_analytic_jacobian_matches_finite_differences(model):
+    from calib.extrinsics import _Problem
+
+    rng = np.random.default_rng(0)
+    base = ring_rig(2, spread_deg=60, rng=rng)
+    dist = np.array([0.05, -0.01, 0.002, 0.001]) if model == "fisheye" else np.array([-0.1, 0.02, 0.001, -0.002, 0.01])
+    cams = [Camera(c.name, c.width, c.height, c.K, dist, model=model) for c in base]
+    obj = parse_board("chessboard:4x3:0.05").object_points
+    groups = [(0, 0, obj, rng.normal(300, 1, (12, 2))), (1, 0, obj, rng.normal(300, 1, (12, 2)))]
+    prob = _Problem(cams, 0, [0], groups, refine_intrinsics=True)
+    board = (cv2.Rodrigues(np.array([0.1, 0.2, 0.3]))[0], np.array([-0.1, -0.05, 1.5]))
+    x = prob.pack([(np.eye(3), np.zeros(3)), (base[1].R @ base[0].R.T, np.array([0.5, 0.1, 0.2]))], [board])
+    J = prob.jacobian(x).toarray()
+    num = np.zeros_like(J)
+    for i in range(x.size):
+        h = 1e-6 * max(1.0, abs(x[i]))
+        e = np.zeros(x.size)
+        e[i] = h
+        num[:, i] = (prob.residuals(x + e) - prob.residuals(x - e)) / (2 * h)
+    scale = np.maximum(np.abs(num).max(axis=0), 1.0)  # per parameter: pixels per unit
+    assert (np.abs(J - num).max(axis=0) / scale).max() < 1e-5
