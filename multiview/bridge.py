@@ -8,12 +8,14 @@ mhr[faces[triangle_ids[i], k]]``. :class:`TopologyBridge` stores such a map as
 ``k`` source indices and weights per target vertex and applies it to any
 batch, in numpy or torch.
 
-Fast path (measured by ``mvfuse bench bridge``): torch uses one
-``embedding_bag`` call (a fused gather + weighted sum over all views at once),
-about 2x faster than three ``index_select`` + ``addcmul`` and 4x faster than a
-sparse CSR matmul, which also needs the views transposed to ``[S, B*3]``
-first. numpy uses scipy's CSR matmul per view, about 5x faster than numpy
-fancy-index gathers, which materialise ``[B, T, k, 3]`` before summing.
+Fast path (``mvfuse bench bridge``, 1 thread, 2 views of 18439 -> 6890): torch
+uses one ``embedding_bag`` call, a fused gather + weighted sum over all views at
+once (0.066 ms), 2.5x faster than three ``index_select`` + ``addcmul`` and 5x
+faster than a CSR sparse matmul, which also needs the views transposed to
+``[S, B*3]`` first. numpy uses scipy's CSR matmul per view (0.12 ms), 5x faster
+than fancy-index gathers, which materialise ``[B, T, k, 3]`` before summing.
+Consumers that read only some target vertices (the fusion network's 1500)
+should bridge through :meth:`TopologyBridge.subset` (0.019 ms for 2 views).
 """
 
 from __future__ import annotations
