@@ -544,6 +544,10 @@ def calibrate_rig(cameras: Sequence[Camera], observations: Mapping[str, Sequence
         sizes = [len(g[2]) for g in groups]
         group_rms = np.array([np.sqrt(np.mean(np.sum(r**2, axis=1))) for r in np.split(res, np.cumsum(sizes)[:-1])])
         bad = group_rms > outlier_threshold(group_rms, floor_px=1.0)
+        for ci in range(len(cams)):  # never drop all of a camera's views: it would lose its pose
+            mine = np.array([o[0] == ci for o in obs])
+            if bad[mine].all():
+                bad[mine] = False
         if attempt or not drop_outliers or not bad.any():
             break
         dropped = [(group[obs[i][0]], obs[i][1]) for i in np.flatnonzero(bad)]

@@ -140,13 +140,13 @@ def rig_figure(res: RigCalibration, path: str | Path) -> Path:
     ax_cam, ax_frame, ax_top = fig.add_subplot(gs[0]), fig.add_subplot(gs[1]), fig.add_subplot(gs[2])
     names = res.rig.names
     colours = plt.get_cmap("tab10")(np.arange(len(names)) % 10)
-    ax_cam.bar(names, [res.camera_rms_px[n] for n in names], color=colours)
+    ax_cam.bar(range(len(names)), [res.camera_rms_px[n] for n in names], color=colours)
     for i, n in enumerate(names):
-        ax_cam.text(i, res.camera_rms_px[n], f"{res.camera_rms_px[n]:.2f}\n{res.camera_observations[n]} pts",
-                    ha="center", va="bottom", fontsize=7)
+        ax_cam.text(i, res.camera_rms_px[n], f"{res.camera_rms_px[n]:.2f}", ha="center", va="bottom", fontsize=7)
+    ax_cam.set_xticks(range(len(names)), [f"{n}\n{res.camera_observations[n]} pts" for n in names],
+                      rotation=45 if len(names) > 3 else 0, fontsize=7)
     ax_cam.set_ylabel("RMS reprojection error (px)")
     ax_cam.set_title(f"per camera (overall {res.rms_px:.3f} px)")
-    ax_cam.tick_params(axis="x", rotation=45)
     ax_cam.margins(y=0.25)
     for n, col in zip(names, colours):
         frames = sorted(res.frame_rms_px[n])
