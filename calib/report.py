@@ -70,8 +70,8 @@ def intrinsics_table(results: Sequence[IntrinsicsResult]) -> Table:
 
 def rig_table(res: RigCalibration) -> Table:
     """One row per camera: RMS after adjustment, observations, centre in the world frame."""
-    t = Table(title=f"rig: {res.rms_px:.3f} px RMS over {res.n_observations} corners "
-                    f"(world: {res.rig.world_origin}, reference {res.reference})")
+    t = Table(title=f"rig: {res.rms_px:.3f} px RMS, {res.n_observations} corners",
+              caption=f"world frame: {res.rig.world_origin}; reference camera: {res.reference}")
     for col in ("camera", "RMS px", "frames", "corners", "x m", "y m", "z m"):
         t.add_column(col, justify="left" if col == "camera" else "right")
     for c in res.rig:
