@@ -3,7 +3,6 @@ capture streams the poses `mvfuse reconstruct` computes for that capture (up to 
 
 from __future__ import annotations
 
-import argparse
 import threading
 import time
 
@@ -15,20 +14,15 @@ from multiview.cli import build_parser
 pytestmark = pytest.mark.slow
 
 
-@pytest.fixture(scope="module")
-def capture_and_model(tmp_path_factory):
-    from multiview.synth_capture import SynthCaptureConfig, synth_capture
+def fusion_weights(folder) -> str:
+    """The shipped weights, or -- until they ship -- a fixed-seed untrained network saved in
+    ``folder``: consistency between the live and the offline path does not depend on them."""
+    from fusion_model.checkpoint import load_fusion_model
 
-    root = tmp_path_factory.mktemp("teleop_pipe")
-    synth_capture(root / "cap", SynthCaptureConfig(cameras=2, people=1, frames=45, seed=4))
     try:
-        from fusion_model.checkpoint import load_fusion_model
-
         load_fusion_model("default")
-        model = "default"
+        return "default"
     except FileNotFoundError:
-        # Consistency between the live and the offline path does not depend on the weights:
-        # without the shipped ones, a fixed-seed untrained network serves both.
         import torch
 
         from fusion_model.body import load_body_arrays, load_body_model
@@ -41,8 +35,16 @@ def capture_and_model(tmp_path_factory):
         arrays = load_body_arrays("standin")
         net = FusionModel(FusionNet(NetworkConfig()), load_body_model("standin"), default_indices(arrays, 1000),
                           arrays=arrays)
-        model = str(save_checkpoint(root / "model" / "model", net)[0].with_suffix(""))
-    return root / "cap", model
+        return str(save_checkpoint(folder / "model" / "model", net)[0].with_suffix(""))
+
+
+@pytest.fixture(scope="module")
+def capture_and_model(tmp_path_factory):
+    from multiview.synth_capture import SynthCaptureConfig, synth_capture
+
+    root = tmp_path_factory.mktemp("teleop_pipe")
+    synth_capture(root / "cap", SynthCaptureConfig(cameras=2, people=1, frames=45, seed=4))
+    return root / "cap", fusion_weights(root)
 
 
 def _teleop(cap, model, extra: list[str]) -> list:

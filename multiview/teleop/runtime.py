@@ -78,6 +78,13 @@ class RuntimeConfig:
     inbox_size: int = 64
 
 
+@dataclass(frozen=True)
+class _End:
+    """Inbox marker: ``camera`` reached the end of its stream."""
+
+    camera: str
+
+
 class LatestSlot:
     """A one-item queue where ``put`` replaces what is there (returns True if it dropped one)."""
 
@@ -91,6 +98,10 @@ class LatestSlot:
             self._item = item
             self._cv.notify()
             return dropped
+
+    def empty(self) -> bool:
+        with self._cv:
+            return self._item is None
 
     def get(self, timeout_s: float) -> object | None:
         with self._cv:
@@ -131,7 +142,7 @@ class TeleopRuntime:
         self.matcher = FrameMatcher(self.cameras, config.tolerance_s, config.max_wait_s, config.stall_s,
                                     config.jump_s, self.stats)
         self.filter = LiveFilter(config.filter, reset_after_s=config.hold_s)
-        self._inbox: queue.Queue[Frame] = queue.Queue(maxsize=config.inbox_size)
+        self._inbox: queue.Queue[Frame | _End] = queue.Queue(maxsize=config.inbox_size)
         self._slot = LatestSlot()
         self._stop = threading.Event()
         self._ended: set[str] = set()
@@ -165,8 +176,11 @@ class TeleopRuntime:
                     pass
                 continue
             except EndOfStream:
-                self.matcher.mark_ended(src.name)
-                self._ended.add(src.name)
+                # In band, after this camera's last frame, so the matcher still pairs that frame.
+                try:
+                    self._inbox.put(_End(src.name), timeout=1.0)
+                except queue.Full:  # the sync stage is gone (stopping)
+                    pass
                 return
             if frame is None:
                 continue
@@ -195,7 +209,10 @@ class TeleopRuntime:
                 frame = self._inbox.get(timeout=poll)
             except queue.Empty:
                 frame = None
-            if frame is not None:
+            if isinstance(frame, _End):
+                self.matcher.mark_ended(frame.camera)
+                self._ended.add(frame.camera)
+            elif frame is not None:
                 self._emit(self.matcher.add(frame))
             self._emit(self.matcher.poll(time.monotonic()))
 
@@ -290,7 +307,8 @@ class TeleopRuntime:
     @property
     def finished(self) -> bool:
         """Every source reached its end and the last frame set was processed."""
-        return (len(self._ended) == len(self.sources) and self._inbox.empty() and not self._busy.is_set())
+        return (len(self._ended) == len(self.sources) and self._inbox.empty() and self._slot.empty()
+                and not self._busy.is_set())
 
     def stop(self) -> None:
         self._stop.set()
