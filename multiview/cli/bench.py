@@ -13,8 +13,10 @@ import importlib
 from multiview.cli import add_subcommand
 
 _BENCHMARKS: tuple[str, ...] = (
+    "body",
     "bridge",
     "calib",
+    "teleop",
 )
 
 
