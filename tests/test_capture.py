@@ -82,7 +82,7 @@ def test_write_read_round_trip(tmp_path: Path, people: list[View], layout: str, 
     np.testing.assert_array_equal(back[1].vertices_cam, people[1].vertices + back[1].cam_t)
 
 
-def test_packed_is_memory_mapped_and_float16_is_within_half_a_millimetre(tmp_path: Path, people: list[View]) -> None:
+def test_packed_is_memory_mapped_and_float16_is_within_a_millimetre(tmp_path: Path, people: list[View]) -> None:
     track = _track("left", people, [2, 2, 1])
     write_capture(tmp_path / "f32", [track], layout="packed", progress=False)
     mapped = read_packed(tmp_path / "f32" / "cameras" / "left.npz")
@@ -92,8 +92,10 @@ def test_packed_is_memory_mapped_and_float16_is_within_half_a_millimetre(tmp_pat
     half = read_capture(tmp_path / "f16").tracks["left"]
     assert half.vertices.dtype == np.float16
     err = np.abs(half.pred_vertices() - track.vertices)[track.valid]
-    assert err.max() <= 0.5e-3 and err.max() > 0
-    assert all(np.abs(a.vertices - b.vertices).max() <= 0.5e-3 for a, b in zip(half.views(0), track.views(0)))
+    # half a float16 step at the largest |coordinate| (2.08 m here: step 2**-9 m)
+    bound = 0.5 * 2.0 ** (np.floor(np.log2(np.abs(track.vertices).max())) - 10)
+    assert err.max() <= bound <= 1e-3 and err.max() > 0
+    assert all(np.abs(a.vertices - b.vertices).max() <= bound for a, b in zip(half.views(0), track.views(0)))
     np.testing.assert_array_equal(half.cam_t, track.cam_t)  # only vertices lose precision
     size32 = (tmp_path / "f32/cameras/left.npz").stat().st_size
     size16 = (tmp_path / "f16/cameras/left.npz").stat().st_size

@@ -11,9 +11,7 @@ Keys (T frames, P person slots, N vertices, K keypoints)::
     name            str         camera name
     frame_ids       [T]         int64
     timestamps      [T]         float64 seconds
-    vertices        [T,P,N,3]   float32 metres relative to cam_t (pred_vertices), or float16
-                                relative to cam_t + vertices_offset
-    vertices_offset [T,P,3]     float32 metres, float16 files only: each body's box centre
+    vertices        [T,P,N,3]   float32 or float16 metres, relative to cam_t (pred_vertices)
     cam_t           [T,P,3]     float32 metres, camera frame
     keypoints_3d    [T,P,K,3]   float32 metres, relative to cam_t
     keypoints_2d    [T,P,K,2]   float32 pixels
@@ -43,9 +41,9 @@ _ZIP_LOCAL_HEADER = 30  # bytes before the file name in a zip local file header
 def write_packed(track: CameraTrack, path: str | Path, vertex_dtype: str = "float32") -> Path:
     """Write ``track`` to one uncompressed ``.npz``; ``vertex_dtype="float16"`` halves the largest array.
 
-    float16 stores vertices relative to each body's box centre (``vertices_offset``,
-    float32), so the error is half a float16 step at the body's half-extent: at most
-    0.5 mm for half-extents below 2 m (0.25 mm below 1 m); everything else stays exact.
+    float16 rounds each vertex coordinate (metres relative to ``cam_t``, so within a
+    body's size of 0) to half a float16 step: at most 0.98 mm below 4 m, 0.49 mm below
+    2 m; everything else stays exact.
     """
     if vertex_dtype not in ("float32", "float16"):
         raise ValueError(f"vertex_dtype must be float32 or float16, got '{vertex_dtype}'")
@@ -61,16 +59,7 @@ def write_packed(track: CameraTrack, path: str | Path, vertex_dtype: str = "floa
         **{f"extra.{k}": v for k, v in track.extra.items()},
         **{f"extra_valid.{k}": v for k, v in track.extra_valid.items()},
     }
-    if vertex_dtype == "float16":
-        # Centre each body (box centre) so float16 spends its bits on the body, not its offset.
-        verts = track.pred_vertices()
-        offset = np.zeros(verts.shape[:2] + (3,), np.float32)
-        if verts.shape[2]:
-            offset = ((verts.min(2) + verts.max(2)) / 2).astype(np.float32)
-        arrays["vertices"] = (verts - offset[:, :, None, :]).astype(np.float16)
-        arrays["vertices_offset"] = offset
-    elif track.vertices_offset is not None:
-        arrays["vertices"] = track.pred_vertices()
+    arrays["vertices"] = np.asarray(track.vertices).astype(vertex_dtype, copy=False)
     with open(path, "wb") as f:
         np.savez(f, **arrays)
     return path
@@ -143,7 +132,7 @@ def read_packed(path: str | Path, mmap: bool = True) -> CameraTrack:
         raise CaptureError(f"{path}: extra.* and extra_valid.* keys differ: {sorted(extra.keys() ^ extra_valid.keys())}")
     try:
         return CameraTrack(str(arrays["name"].item()), arrays["frame_ids"], arrays["timestamps"],
-                           extra=extra, extra_valid=extra_valid, vertices_offset=arrays.get("vertices_offset"),
+                           extra=extra, extra_valid=extra_valid,
                            **{k: arrays[k] for k in CameraTrack.ARRAYS})
     except ValueError as exc:
         raise CaptureError(f"{path}: {exc}") from None

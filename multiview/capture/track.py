@@ -60,9 +60,6 @@ class CameraTrack:
         valid: ``[T, P]`` bool, a person is present in that slot.
         extra: other per-person keys, ``[T, P, ...]`` each (zeros where absent).
         extra_valid: ``[T, P]`` bool per extra key, the key was present.
-        vertices_offset: ``[T, P, 3]`` float32 metres or ``None``: when set (packed float16
-            files), ``pred_vertices = vertices + vertices_offset``; it centres each body so
-            float16 keeps its precision. Use :meth:`pred_vertices` to get them either way.
     """
 
     name: str
@@ -78,7 +75,6 @@ class CameraTrack:
     valid: np.ndarray
     extra: Mapping[str, np.ndarray] = field(default_factory=dict)
     extra_valid: Mapping[str, np.ndarray] = field(default_factory=dict)
-    vertices_offset: np.ndarray | None = None
 
     ARRAYS: ClassVar[tuple[str, ...]] = (
         "vertices", "cam_t", "keypoints_3d", "keypoints_2d", "bbox", "focal_length", "score", "valid")
@@ -99,8 +95,6 @@ class CameraTrack:
             for s, n in zip(spec, arr.shape):
                 if isinstance(s, str) and sizes.setdefault(s, n) != n:
                     raise ValueError(f"camera '{self.name}': {key}: {s} = {n}, other arrays have {sizes[s]}")
-        if self.vertices_offset is not None:
-            check_shape(self.vertices_offset, [T, P, 3], f"camera '{self.name}': vertices_offset")
         for k, arr in (*self.extra.items(), *self.extra_valid.items()):
             if arr.shape[:2] != (T, P):
                 raise ValueError(f"camera '{self.name}': extra '{k}' must start with [T={T}, P={P}], got {list(arr.shape)}")
@@ -120,10 +114,7 @@ class CameraTrack:
 
     def pred_vertices(self, t: int | slice = slice(None), p: int | slice = slice(None)) -> np.ndarray:
         """float32 metres relative to ``cam_t`` (the estimator's ``pred_vertices``) of frames ``t``, slots ``p``."""
-        v = np.asarray(self.vertices[t, p], dtype=np.float32)
-        if self.vertices_offset is not None:
-            v = v + np.asarray(self.vertices_offset[t, p])[..., None, :]
-        return v
+        return np.asarray(self.vertices[t, p], dtype=np.float32)
 
     def vertices_cam(self, t: int | slice = slice(None), p: int | slice = slice(None)) -> np.ndarray:
         """float32 metres, camera frame (OpenCV axes): ``pred_vertices + cam_t`` of frames ``t``, slots ``p``."""
@@ -238,10 +229,7 @@ class CameraTrack:
         """Bit-identical arrays (NaN equal to NaN) and the same name."""
         def same(a: np.ndarray, b: np.ndarray) -> bool:
             return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
-        offsets = (self.vertices_offset is None and other.vertices_offset is None) or (
-            self.vertices_offset is not None and other.vertices_offset is not None
-            and same(self.vertices_offset, other.vertices_offset))
-        return (offsets and self.name == other.name and same(self.frame_ids, other.frame_ids)
+        return (self.name == other.name and same(self.frame_ids, other.frame_ids)
                 and same(self.timestamps, other.timestamps)
                 and all(same(getattr(self, k), getattr(other, k)) for k in self.ARRAYS)
                 and self.extra.keys() == other.extra.keys()

@@ -83,7 +83,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     k.add_argument("dir", help="capture directory (any layout)")
     k.add_argument("-o", "--output", help="output capture directory (default: DIR_packed beside DIR)")
     k.add_argument("--float16", action="store_true",
-                   help="store vertices as float16 (half the size; within 0.5 mm, see docs/capture_format.md)")
+                   help="store vertices as float16 (half the size; within 1 mm, see docs/capture_format.md)")
     k.add_argument("--drop-extra", nargs="+", default=[], metavar="KEY",
                    help="per-person keys to leave out, e.g. 'mask' (an image-sized array per person); "
                         "recorded in the packed capture.toml")
