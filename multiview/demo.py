@@ -56,24 +56,29 @@ class DemoReport:
 
 
 def run_demo(out: str | Path | None = None, *, config: SynthCaptureConfig = DEMO_CONFIG, model: str = "default",
-             progress: bool = False) -> DemoReport:
-    """Synthesise, reconstruct, evaluate and export (steps 1-4 of the module doc)."""
+             body: str = "standin", progress: bool = False) -> DemoReport:
+    """Synthesise, reconstruct, evaluate and export (steps 1-4 of the module doc).
+
+    ``model`` and ``body`` pick the fusion weights and the body model file they were trained
+    for (default: the shipped weights and the stand-in).
+    """
     from fusion_model.body import load_body_model
 
     t0 = time.perf_counter()
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="mvfuse-demo-"))
-    body = load_body_model("standin")
-    sc = synth_capture(out / "capture", config, body, progress=progress)
+    body_model = load_body_model(body)
+    sc = synth_capture(out / "capture", config, body_model, progress=progress)
     result_path = out / "result.npz"
-    rep = reconstruct(sc.root, result_path, model=model, progress=progress)
+    body_arg = None if body == "standin" else body
+    rep = reconstruct(sc.root, result_path, model=model, body=body_arg, progress=progress)
     fused = result_accuracy(rep.result, sc.truth)
     single = {}
     for name in sc.rig.names:
-        one = reconstruct(sc.root, out / "single_view" / f"{name}.npz", model=model, progress=False,
+        one = reconstruct(sc.root, out / "single_view" / f"{name}.npz", model=model, body=body_arg, progress=False,
                           config=ReconstructConfig(cameras=(name,)))
         single[name] = result_accuracy(one.result, sc.truth)
-    inputs = input_accuracy(sc.root, sc.truth, body)
-    exports = {fmt: export_result(rep.result, fmt, out / "exports" / f"motion{suffix}", body)
+    inputs = input_accuracy(sc.root, sc.truth, body_model)
+    exports = {fmt: export_result(rep.result, fmt, out / "exports" / f"motion{suffix}", body_model)
                for fmt, suffix in FORMATS.items()}
     return DemoReport(out, sc.root, result_path, exports, fused, single, inputs, time.perf_counter() - t0,
                       rep.problems)
