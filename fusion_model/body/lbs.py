@@ -11,8 +11,9 @@ exact but organised for speed:
 * each joint's transform is chained directly as the rest->posed map
   ``A_i = A_parent @ [R_i | (I - R_i) j_i]`` (``j_i`` the rest joint), so the
   rest pose gives exactly the identity and exactly ``v_template``;
-* skinning blends the ``3x4`` transforms with one ``[V, 24] x [24, 12]``
-  product and applies them with three fused multiply-adds.
+* skinning blends the ``3x4`` transforms with one ``[12, 24] x [24, V]``
+  product per body and applies them with fused multiply-adds over contiguous
+  vertices (points held coordinates-first, ``[3, V]``), a few bodies at a time.
 
 :class:`fusion_model.body.BodyModel` feeds the same core with precomputed
 blend matrices (and a joints-only path that never touches the vertices).
@@ -128,23 +129,54 @@ def _rigid_transforms(
     return transforms, posed_joints
 
 
-def _skin(transforms: torch.Tensor, v_posed: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """Blend ``[B, J, 3, 4]`` transforms with ``weights [V, J]`` and apply them to ``v_posed [B, V, 3]``.
+_CHUNK_BYTES = 4 << 20
+"""Skin this many bytes of blended transforms at a time, so big batches stay in cache
+instead of streaming a [B, 12, V] tensor (340 MB for 1024 SMPL bodies) through memory."""
 
-    Blends each transform's difference from the identity and adds it to the
-    point: ``v + sum_j w_j (A_j - [I|0]) v``, equal to ``sum_j w_j A_j v`` for
-    rows of ``weights`` summing to 1 (SMPL's), and exactly ``v`` at rest even
-    where float rounding leaves a row's sum a hair off 1.
+
+def _skin(
+    transforms: torch.Tensor,
+    v_posed_t: torch.Tensor,
+    weights_t: torch.Tensor,
+    offset: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Skin ``v_posed_t [B, 3, V]`` with ``[B, J, 3, 4]`` transforms and ``weights_t [J, V]``: ``[B, V, 3]``.
+
+    Both point inputs are *coordinates first* (``[3, V]``, the transpose of
+    SMPL's ``[V, 3]``) so that every elementwise step runs over contiguous
+    vertices. Blends each transform's difference from the identity and adds
+    it to the point: ``v + sum_j w_j (A_j - [I|0]) v``, equal to
+    ``sum_j w_j A_j v`` for rows of weights summing to 1 (SMPL's) and exactly
+    ``v`` at rest, even where float rounding leaves a row's sum a hair off 1.
+    ``offset [B, 3, 1]`` (the translation) is added to the result.
     """
     B, J = transforms.shape[:2]
-    V = weights.shape[0]
+    V = weights_t.shape[1]
     identity_3x4 = _constants(transforms.dtype, transforms.device)[2]
-    blended = torch.matmul(weights, (transforms - identity_3x4).reshape(B, J, 12)).view(B, V, 3, 4)
-    out = torch.add(v_posed, blended[..., 3])
-    out.addcmul_(blended[..., 0], v_posed[..., 0:1])
-    out.addcmul_(blended[..., 1], v_posed[..., 1:2])
-    out.addcmul_(blended[..., 2], v_posed[..., 2:3])
-    return out
+    deviation = (transforms - identity_3x4).reshape(B, J, 12).transpose(1, 2)  # [B, 12, J]
+    tracked = torch.is_grad_enabled() and any(
+        t is not None and t.requires_grad for t in (transforms, v_posed_t, weights_t, offset)
+    )
+    out = None if tracked else torch.empty(B, V, 3, dtype=transforms.dtype, device=transforms.device)
+    chunks = []
+    step = max(1, _CHUNK_BYTES // (V * 12 * transforms.element_size()))
+    for s in range(0, B, step):
+        v = v_posed_t[s:s + step]
+        n = v.shape[0]
+        blended = torch.matmul(deviation[s:s + step].reshape(n * 12, J), weights_t).view(n, 3, 4, V)
+        res = torch.add(v, blended[:, :, 3])
+        res.addcmul_(blended[:, :, 0], v[:, 0:1])
+        res.addcmul_(blended[:, :, 1], v[:, 1:2])
+        res.addcmul_(blended[:, :, 2], v[:, 2:3])
+        if offset is not None:
+            res.add_(offset[s:s + step])
+        if out is None:
+            chunks.append(res.transpose(1, 2))
+        else:
+            out[s:s + step].copy_(res.transpose(1, 2))
+    if out is not None:
+        return out
+    return chunks[0].contiguous() if len(chunks) == 1 else torch.cat(chunks)
 
 
 def _tree(parents: torch.Tensor | Sequence[int]) -> KinematicTree:
@@ -220,4 +252,4 @@ def lbs(
     transforms, joints = _rigid_transforms(
         rot_mats, eye_minus_rot, torch.cat([rest_joints, ones], dim=-1), _tree(parents)
     )
-    return _skin(transforms, v_shaped.expand(B, -1, -1), weights), joints
+    return _skin(transforms, v_shaped.expand(B, -1, -1).transpose(1, 2), weights.T), joints

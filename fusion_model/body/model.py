@@ -52,12 +52,11 @@ class BodyModel(nn.Module):
         source, description: where the model came from, and its stored description.
         v_template: buffer ``[V, 3]``, rest vertices, metres.
         J_regressor: buffer ``[24, V]``, dense; rest joints are ``J_regressor @ vertices``.
-        weights: buffer ``[V, 24]`` skinning weights.
+        weights: ``[V, 24]`` skinning weights.
     """
 
     v_template: torch.Tensor
     J_regressor: torch.Tensor
-    weights: torch.Tensor
 
     def __init__(
         self, arrays: BodyArrays, *, dtype: torch.dtype = torch.float32, device: torch.device | str | None = None
@@ -85,18 +84,24 @@ class BodyModel(nn.Module):
         Jh_dirs = np.concatenate([J_dirs, np.zeros((S, NUM_JOINTS, 1))], axis=2)
         # One blend matrix for shape and pose: rows = S shape directions, then the
         # 207 correctives negated because the pose feature used is I - R.
-        blend = np.concatenate(
-            [arrays.shapedirs.reshape(V * 3, S).T, -arrays.posedirs.reshape(V * 3, NUM_POSE_BASIS).T], axis=0
-        )
+        # Features whose correctives are all exactly zero are dropped (exact; the
+        # stand-in has none at all, SMPL has all 207).
+        posedirs = arrays.posedirs.reshape(V * 3, NUM_POSE_BASIS).T
+        pose_index = np.flatnonzero(np.any(posedirs != 0, axis=1))
+        self._pose_rows = len(pose_index)
+        blend = np.concatenate([arrays.shapedirs.reshape(V * 3, S).T, -posedirs[pose_index]], axis=0)
+        # Columns coordinate-major (x of all vertices, then y, then z): see lbs._skin.
+        blend = blend.reshape(-1, V, 3).transpose(0, 2, 1).reshape(-1, 3 * V)
 
         def buffer(name: str, value: np.ndarray) -> None:
             self.register_buffer(name, torch.as_tensor(np.ascontiguousarray(value), dtype=dtype), persistent=False)
 
         buffer("v_template", arrays.v_template)
         buffer("J_regressor", arrays.J_regressor)
-        buffer("weights", arrays.weights)
-        buffer("_v_template_flat", arrays.v_template.reshape(V * 3))
-        buffer("_blend", blend)  # [S + 207, V*3]
+        buffer("_v_template_t", arrays.v_template.T.reshape(3 * V))
+        buffer("_weights_t", arrays.weights.T)  # [24, V]
+        buffer("_blend", blend)  # [S + pose rows, 3*V]
+        self.register_buffer("_pose_index", torch.as_tensor(pose_index, dtype=torch.long), persistent=False)
         buffer("_Jh_template", Jh_template.reshape(NUM_JOINTS * 4))
         buffer("_Jh_dirs", Jh_dirs.reshape(S, NUM_JOINTS * 4))
         if device is not None:
@@ -105,6 +110,11 @@ class BodyModel(nn.Module):
     @property
     def dtype(self) -> torch.dtype:
         return self.v_template.dtype
+
+    @property
+    def weights(self) -> torch.Tensor:
+        """``[V, 24]`` skinning weights (a view of the ``[24, V]`` buffer skinning uses)."""
+        return self._weights_t.T
 
     def extra_repr(self) -> str:
         return f"kind={self.kind!r}, num_vertices={self.num_vertices}, num_betas={self.num_betas}, fingerprint={self.fingerprint!r}"
@@ -234,18 +244,19 @@ class BodyModel(nn.Module):
             return BodyOutput(vertices=None, joints=joints)
 
         V, S = self.num_vertices, self.num_betas
-        if pose_correctives:
+        rows = self._pose_rows if pose_correctives else 0
+        if rows:
             pose_feature = eye_minus_rot[:, 1:].reshape(n, NUM_POSE_BASIS)
+            if rows < NUM_POSE_BASIS:
+                pose_feature = pose_feature.index_select(1, self._pose_index)
             coeffs = pose_feature if betas_n is None else torch.cat([betas_n, pose_feature], dim=1)
             blend = self._blend[S:] if betas_n is None else self._blend
-            v_posed = torch.addmm(self._v_template_flat, coeffs, blend).view(n, V, 3)
+            v_posed_t = torch.addmm(self._v_template_t, coeffs, blend).view(n, 3, V)
         elif betas_n is not None:
-            v_posed = torch.addmm(self._v_template_flat, betas_n, self._blend[:S]).view(n, V, 3)
+            v_posed_t = torch.addmm(self._v_template_t, betas_n, self._blend[:S]).view(n, 3, V)
         else:
-            v_posed = self.v_template.expand(n, V, 3)
-        vertices = _skin(transforms, v_posed, self.weights)
-        if transl is not None:
-            vertices = vertices + transl
+            v_posed_t = self._v_template_t.view(1, 3, V).expand(n, 3, V)
+        vertices = _skin(transforms, v_posed_t, self._weights_t, None if transl is None else transl.transpose(1, 2))
         return BodyOutput(vertices=vertices.reshape(lead + (V, 3)), joints=joints)
 
     def joints(
