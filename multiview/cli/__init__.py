@@ -25,6 +25,9 @@ _COMMANDS: tuple[str, ...] = (
     "export",
     "synth",
     "demo",
+    "train",
+    "eval",
+    "convert",
 )
 
 EPILOG = """examples:

@@ -1,0 +1,177 @@
+"""``FusionModel``: view surfaces + calibrated cameras in, one world-frame body out.
+
+The pipeline per frame (see ``docs/fusion_model.md``): subsample each view's surface (body-model
+topology) -> world frame -> canonical frame (:mod:`fusion_model.canonical`) -> network
+(:mod:`fusion_model.network`) -> orientation back to the world -> root from the pelvis rays of
+the calibrated views (:mod:`fusion_model.root`) -> body-model FK. Cameras are plain arrays
+(``R_cam_from_world [V, 3, 3]``, ``t [V, 3]``): this package does not import ``calib``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from fusion_model._checks import check_finite, check_shape
+from fusion_model.body import STANDIN, BodyArrays, BodyModel, body_fingerprint, load_body_arrays
+from fusion_model.canonical import Canonical, Frame, canonicalize
+from fusion_model.fused_body import FusedBody
+from fusion_model.network import FusionNet, NetworkOutput
+from fusion_model.root import camera_centres, intersect_rays
+from fusion_model.synth.posing import subsample_regressor
+
+
+class FusionModel(nn.Module):
+    """A trained fusion network bound to its body model and vertex subsample.
+
+    Attributes:
+        net: the :class:`FusionNet`.
+        body: the :class:`BodyModel` it was trained for (fingerprint checked on load).
+        indices: ``[N]`` int64 vertex ids of the subsample (into the body's ``V`` vertices).
+        frame: ``"world"`` (calibrated) or ``"camera"`` (uncalibrated, see :mod:`fusion_model.canonical`).
+        prior: optional pose-prior denoiser applied when ``refine=True``.
+        root_depth_prior: ``(lateral / depth)^2`` uncertainty ratio of a monocular pelvis, for
+            :func:`fusion_model.root.intersect_rays` (default: 1.5 cm across the ray, 6 % of the
+            distance along it, SAM 3D Body-like).
+    """
+
+    root_depth_prior: float = (0.015 / 0.06) ** 2
+
+    def __init__(self, net: FusionNet, body: BodyModel, indices: np.ndarray, frame: Frame = "world",
+                 prior: nn.Module | None = None, meta: dict | None = None, arrays: BodyArrays | None = None) -> None:
+        super().__init__()
+        self._arrays = arrays
+        if len(indices) != net.config.num_points:
+            raise ValueError(f"indices: network expects {net.config.num_points} vertices, got {len(indices)}")
+        self.net, self.body, self.frame, self.prior = net, body, frame, prior
+        self.meta = dict(meta or {})
+        idx = np.asarray(indices, dtype=np.int64)
+        if idx.min() < 0 or idx.max() >= body.num_vertices:
+            raise ValueError(f"indices: expected ids in [0, {body.num_vertices}), got [{idx.min()}, {idx.max()}]")
+        self.register_buffer("indices", torch.as_tensor(idx), persistent=False)
+        reg = subsample_regressor(self.body_arrays, idx)
+        self.register_buffer("regressor", torch.as_tensor(reg, dtype=body.dtype), persistent=False)
+
+    @property
+    def body_arrays(self) -> BodyArrays:
+        """The body model's arrays (reloaded from its source when the model was given without them)."""
+        if self._arrays is None:
+            src = STANDIN if self.body.kind == "mvfuse-standin" else self.body.source
+            arrays = load_body_arrays(src, num_betas=self.body.num_betas)
+            if body_fingerprint(arrays) != self.body.fingerprint:
+                raise ValueError(f"{self.body.source}: the file changed since the body model was loaded (fingerprint differs)")
+            self._arrays = arrays
+        return self._arrays
+
+    @property
+    def num_points(self) -> int:
+        return int(self.indices.numel())
+
+    def subsample(self, points: torch.Tensor) -> torch.Tensor:
+        """``[..., P, 3]`` with ``P`` = the body's vertex count (or already the subsample) -> ``[..., N, 3]``."""
+        P = points.shape[-2]
+        if P == self.body.num_vertices:
+            return points.index_select(-2, self.indices)
+        if P == self.num_points:
+            return points
+        raise ValueError(
+            f"points: expected {self.body.num_vertices} vertices (the body model's topology) or "
+            f"{self.num_points} (the subsample), got {P}; bridge SAM 3D Body's MHR mesh to the body "
+            "topology first (multiview.TopologyBridge)")
+
+    def canonical(self, points_world: torch.Tensor, mask: torch.Tensor, cam_R: torch.Tensor) -> Canonical:
+        """The network input for ``[B, V, N, 3]`` world-frame subsampled surfaces."""
+        return canonicalize(points_world, mask, self.regressor[1:3], self.frame, cam_R)
+
+    def pelvis(self, points_world: torch.Tensor) -> torch.Tensor:
+        """``[..., N, 3]`` subsampled surfaces -> ``[..., 3]`` pelvis regressed from them."""
+        return torch.einsum("n,...nc->...c", self.regressor[0], points_world)
+
+    def fuse_world(
+        self,
+        points_world: torch.Tensor,
+        cam_R: torch.Tensor,
+        cam_t: torch.Tensor,
+        mask: torch.Tensor | None = None,
+        *,
+        refine: bool = False,
+        return_vertices: bool = False,
+    ) -> FusedBody:
+        """Fuse world-frame view surfaces.
+
+        Args:
+            points_world: ``[B, V, P, 3]`` metres, world frame (z up); ``P`` = the body's vertex
+                count or the subsample size.
+            cam_R: ``[B, V, 3, 3]`` or ``[V, 3, 3]`` ``R_cam_from_world`` of each view's camera.
+            cam_t: ``[B, V, 3]`` or ``[V, 3]`` metres (``x_cam = R x_world + t``).
+            mask: ``[B, V]`` bool, available views (default all).
+            refine: run the pose-prior denoiser on the fused pose (needs a model with a prior).
+            return_vertices: also pose all vertices (else joints only, faster).
+        """
+        check_shape(points_world, ["B", "V", "P", 3], "points_world")
+        B, V = points_world.shape[:2]
+        pts = self.subsample(points_world.to(self.body.dtype))
+        cam_R = cam_R.to(pts.dtype).expand(B, V, 3, 3)
+        cam_t = cam_t.to(pts.dtype).expand(B, V, 3)
+        mask = torch.ones(B, V, dtype=torch.bool, device=pts.device) if mask is None else mask.bool()
+        check_shape(mask, [B, V], "mask")
+        can = self.canonical(pts, mask, cam_R)
+        out = self.net(can.points, mask)
+        return self.assemble(out, can, pts, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
+
+    def assemble(self, out: NetworkOutput, can: Canonical, pts: torch.Tensor, cam_R: torch.Tensor,
+                 cam_t: torch.Tensor, mask: torch.Tensor, *, refine: bool = False,
+                 return_vertices: bool = False) -> FusedBody:
+        """Network output (canonical frame) -> world-frame :class:`FusedBody`."""
+        go_world = can.canon_from_world.transpose(-1, -2) @ out.global_orient
+        body_pose, betas = out.body_pose, out.betas
+        if refine:
+            if self.prior is None:
+                raise ValueError("refine=True: this checkpoint has no pose prior (train one with 'mvfuse train --prior')")
+            body_pose = self.prior(body_pose)
+        pelvis_views = self.pelvis(pts)                                   # [B, V, 3]
+        root = intersect_rays(camera_centres(cam_R, cam_t), pelvis_views, mask, depth_prior=self.root_depth_prior)
+        eye = torch.eye(3, dtype=pts.dtype, device=pts.device).expand(pts.shape[0], 3, 3)
+        rest_pelvis = self.body.joints(eye, body_pose, betas)[:, 0]
+        transl = root - rest_pelvis
+        posed = self.body(go_world, body_pose, betas, transl, return_vertices=return_vertices)
+        return FusedBody(go_world, body_pose, betas, transl, out.view_weights, posed.joints, posed.vertices)
+
+    def fuse(
+        self,
+        points_cam: torch.Tensor,
+        cam_R: torch.Tensor,
+        cam_t: torch.Tensor,
+        mask: torch.Tensor | None = None,
+        *,
+        refine: bool = False,
+        return_vertices: bool = False,
+    ) -> FusedBody:
+        """Fuse camera-frame view surfaces (what SAM 3D Body gives, after the topology bridge).
+
+        Args:
+            points_cam: ``[B, V, P, 3]`` (or ``[V, P, 3]`` for one frame) metres, each view in its
+                own OpenCV camera frame (``pred_vertices + pred_cam_t``), body-model topology.
+            cam_R, cam_t, mask, refine, return_vertices: as in :meth:`fuse_world`.
+        """
+        if points_cam.dim() == 3:
+            points_cam = points_cam[None]
+            mask = None if mask is None else mask.reshape(1, -1)
+        check_shape(points_cam, ["B", "V", "P", 3], "points_cam")
+        check_finite(points_cam, "points_cam")
+        dt = self.body.dtype
+        pc = points_cam.to(dt)
+        R = cam_R.to(dt).expand(pc.shape[0], pc.shape[1], 3, 3)
+        t = cam_t.to(dt).expand(pc.shape[0], pc.shape[1], 3)
+        pts = self.subsample(pc)
+        world = torch.einsum("bvji,bvnj->bvni", R, pts - t[:, :, None])     # R^T (x_cam - t)
+        return self.fuse_world(world, R, t, mask, refine=refine, return_vertices=return_vertices)
+
+    def forward(self, points_cam: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor,
+                mask: torch.Tensor | None = None) -> FusedBody:
+        """Same as :meth:`fuse` with defaults."""
+        return self.fuse(points_cam, cam_R, cam_t, mask)
+
+
+__all__ = ["FusionModel"]

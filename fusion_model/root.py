@@ -1,0 +1,64 @@
+"""World root position from calibrated views: least-squares intersection of pelvis rays.
+
+A monocular body prediction places the pelvis along the right image ray but at an uncertain
+depth. With calibrated cameras the rays from each camera centre through its view's pelvis meet
+near the true pelvis; the point closest (in summed squared distance) to all rays has a closed
+form. With one view the ray has no partner, and that view's own pelvis (its depth) is kept.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from fusion_model._checks import check_shape
+
+
+def camera_centres(cam_R: torch.Tensor, cam_t: torch.Tensor) -> torch.Tensor:
+    """``(*, 3, 3)`` ``R_cam_from_world`` and ``(*, 3)`` ``t`` -> ``(*, 3)`` centres ``-R^T t``, world."""
+    return -torch.einsum("...ji,...j->...i", cam_R, cam_t)
+
+
+def intersect_rays(
+    origins: torch.Tensor,
+    points: torch.Tensor,
+    mask: torch.Tensor,
+    weights: torch.Tensor | None = None,
+    depth_prior: float = 0.0,
+) -> torch.Tensor:
+    """Point nearest to the rays ``origins[v] -> points[v]``, ``[B, 3]`` world metres.
+
+    Solves, with unit directions ``d_v`` and ``P_v = I - d_v d_v^T``,
+
+        sum_v w_v (P_v + l_v d_v d_v^T) X = sum_v w_v (P_v o_v + l_v d_v d_v^T p_v)
+
+    i.e. least squares on the distances to the rays, plus (``depth_prior > 0``) a weak pull of
+    each view's depth toward its own point: ``l_v = depth_prior / |p_v - o_v|^2``, the ratio
+    of the squared lateral to depth uncertainty (e.g. 1.5 cm across the ray and 6 % of the
+    distance along it: ``depth_prior = (0.015 / 0.06)^2``). The prior only matters where the
+    rays are nearly parallel. With one view both terms agree on ``p_v``, which is returned
+    exactly; rows whose rays are degenerate (parallel, no prior) return the views' mean point.
+
+    Args:
+        origins: ``[B, V, 3]`` camera centres, world frame.
+        points: ``[B, V, 3]`` each view's pelvis, world frame (it fixes the ray direction).
+        mask: ``[B, V]`` bool, available views.
+        weights: optional ``[B, V]`` non-negative weights (default 1).
+    """
+    check_shape(origins, ["B", "V", 3], "origins")
+    check_shape(points, list(origins.shape), "points")
+    check_shape(mask, list(origins.shape[:2]), "mask")
+    w = mask.to(points.dtype) if weights is None else weights.to(points.dtype) * mask.to(points.dtype)
+    ray = points - origins
+    d = torch.nn.functional.normalize(ray, dim=-1)
+    eye = torch.eye(3, dtype=points.dtype, device=points.device)
+    along = d[..., :, None] * d[..., None, :]
+    proj = eye - along                                               # [B, V, 3, 3]
+    lam = depth_prior / ray.pow(2).sum(-1).clamp_min(1e-12)          # [B, V]
+    A = (w[..., None, None] * (proj + lam[..., None, None] * along)).sum(1)
+    b = (w[..., None, None] * (proj @ origins[..., None] + lam[..., None, None] * along @ points[..., None])).sum(1)[..., 0]
+    fallback = (w[..., None] * points).sum(1) / w.sum(1, keepdim=True).clamp_min(1e-12)
+    # Two rays 1 degree apart give a smallest eigenvalue of about 1e-4 * w: well posed.
+    ok = (mask.sum(1) >= 2) & (torch.linalg.eigvalsh(A)[:, 0] > 1e-6 * w.sum(1)) if depth_prior <= 0 else mask.sum(1) >= 2
+    A_safe = torch.where(ok[:, None, None], A, eye.expand_as(A))
+    X = torch.linalg.solve(A_safe, b[..., None])[..., 0]
+    return torch.where(ok[:, None], X, fallback)

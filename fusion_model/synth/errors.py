@@ -1,0 +1,165 @@
+"""Monocular error model: what a SAM 3D Body-like single-view prediction gets wrong.
+
+Applied per view to the true body parameters, in the view's camera geometry:
+
+* depth along the camera ray (a relative error of the pelvis distance), plus a small image-plane
+  offset of the pelvis (2D localisation error);
+* global rotation error, anisotropic in the camera frame (tilt toward/away from the camera, the
+  hardest direction monocularly, is largest), larger when the person faces away;
+* per-joint pose noise, larger for distal joints and for joints on the far side of the body
+  from the camera (self-occluded);
+* shape noise on the betas, and a small per-vertex surface noise;
+* occasional left/right confusions of the legs (the classic monocular swap) and missed views.
+
+:data:`DEFAULT_ERRORS` is tuned so that single-view errors land near SAM 3D Body's published
+levels (3DPW MPJPE about 55-60 mm, PA-MPJPE 30-34 mm; EMDB about 62-65 / 37-38 mm); the
+measured levels are stated in ``docs/fusion_model.md`` and checked by ``tests/test_synth_errors.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from fusion_model.rotations import axis_angle_to_matrix
+from fusion_model.skeleton import MIRROR, NUM_BODY_JOINTS
+
+# Relative per-joint noise (joints 1..21): distal joints and limbs are harder than the trunk.
+_JOINT_SCALE = np.array([
+    1.0, 1.0, 0.5, 1.1, 1.1, 0.5, 1.0, 1.0, 0.5, 0.6, 0.6,     # hips, spine1, knees, spine2, ankles, spine3, feet
+    0.7, 0.5, 0.5, 0.8, 1.2, 1.2, 1.4, 1.4, 1.1, 1.1,          # neck, collars, head, shoulders, elbows, wrists
+], dtype=np.float32)
+
+_LEG_JOINTS = (1, 2, 4, 5, 7, 8, 10, 11)
+
+
+@dataclass(frozen=True)
+class ErrorModel:
+    """Parameters of the monocular error model (degrees, metres, relative units as named)."""
+
+    depth_rel: float = 0.06          # std of the relative pelvis depth error along the ray
+    image_plane_m: float = 0.012     # std of the pelvis offset across the ray, metres
+    rot_deg: tuple[float, float, float] = (4.6, 3.4, 2.2)   # std about camera x, y, z
+    back_facing_gain: float = 0.4    # extra rotation/pose error when facing away (x (1 + gain))
+    pose_deg: float = 4.3            # per-joint pose noise std at scale 1 (see _JOINT_SCALE)
+    occlusion_gain: float = 1.0      # extra pose noise for fully self-occluded joints
+    betas_std: float = 0.25          # shape noise std per coefficient
+    surface_m: float = 0.004         # per-vertex surface noise std, metres
+    swap_prob: float = 0.03          # probability of a left/right leg confusion per view
+    miss_prob: float = 0.05          # probability that a view has no prediction
+
+    def scaled(self, s: float) -> ErrorModel:
+        """All noise levels times ``s`` (probabilities unchanged): harder or easier data."""
+        return replace(self, depth_rel=self.depth_rel * s, image_plane_m=self.image_plane_m * s,
+                       rot_deg=tuple(r * s for r in self.rot_deg), pose_deg=self.pose_deg * s,
+                       betas_std=self.betas_std * s, surface_m=self.surface_m * s)
+
+
+DEFAULT_ERRORS = ErrorModel()
+"""Tuned to SAM 3D Body's 3DPW level (single view: MPJPE about 58 mm, PA-MPJPE about 33 mm)."""
+EMDB_LIKE_ERRORS = DEFAULT_ERRORS.scaled(1.12)
+"""About SAM 3D Body's EMDB level (harder, in-the-wild motion)."""
+NO_ERRORS = ErrorModel(depth_rel=0, image_plane_m=0, rot_deg=(0, 0, 0), pose_deg=0, betas_std=0,
+                       surface_m=0, swap_prob=0, miss_prob=0)
+
+
+@dataclass(frozen=True)
+class ViewErrors:
+    """Per-view perturbed parameters, ``[B, C, ...]`` (C views), world frame.
+
+    Attributes:
+        global_orient: ``[B, C, 3, 3]`` world-frame root orientation of each view's prediction.
+        body_pose: ``[B, C, 21, 3, 3]``.
+        betas: ``[B, C, S]``.
+        depth_scale: ``[B, C]``: the predicted pelvis lies at ``centre + depth_scale * (p - centre)``.
+        pelvis_offset: ``[B, C, 3]`` metres, world, perpendicular to the ray.
+        swapped: ``[B, C]`` bool, legs confused left/right.
+        missed: ``[B, C]`` bool, the view has no prediction.
+    """
+
+    global_orient: torch.Tensor
+    body_pose: torch.Tensor
+    betas: torch.Tensor
+    depth_scale: torch.Tensor
+    pelvis_offset: torch.Tensor
+    swapped: torch.Tensor
+    missed: torch.Tensor
+
+
+def mirror_pose(body_pose: torch.Tensor, joints: tuple[int, ...] = _LEG_JOINTS) -> torch.Tensor:
+    """Swap left/right rotations of ``joints`` (ids 1..21) in ``(*, 21, 3, 3)``, mirrored in x.
+
+    Mirroring across the body's sagittal plane (x -> -x) maps ``R`` to ``M R M`` with
+    ``M = diag(-1, 1, 1)``; the mirrored rotation moves to the mirror joint.
+    """
+    M = torch.diag(torch.tensor([-1.0, 1.0, 1.0], dtype=body_pose.dtype, device=body_pose.device))
+    out = body_pose.clone()
+    for j in joints:
+        out[..., j - 1, :, :] = M @ body_pose[..., MIRROR[j] - 1, :, :] @ M
+    return out
+
+
+def apply_errors(
+    model: ErrorModel,
+    global_orient: torch.Tensor,
+    body_pose: torch.Tensor,
+    betas: torch.Tensor,
+    joints: torch.Tensor,
+    cam_R: torch.Tensor,
+    cam_centres: torch.Tensor,
+    generator: torch.Generator,
+) -> ViewErrors:
+    """Perturb the true body once per camera.
+
+    Args:
+        global_orient: ``[B, 3, 3]`` true world-frame root orientation.
+        body_pose: ``[B, 21, 3, 3]`` true joint rotations.
+        betas: ``[B, S]``.
+        joints: ``[B, 24, 3]`` true world joints (for facing and self-occlusion).
+        cam_R: ``[B, C, 3, 3]`` ``R_cam_from_world``.
+        cam_centres: ``[B, C, 3]`` world.
+        generator: torch random generator (seeded by the caller).
+    """
+    B, C = cam_R.shape[:2]
+    dt, dev = global_orient.dtype, global_orient.device
+
+    def randn(*shape: int) -> torch.Tensor:
+        return torch.randn(*shape, generator=generator, dtype=dt, device=dev)
+
+    def rand(*shape: int) -> torch.Tensor:
+        return torch.rand(*shape, generator=generator, dtype=dt, device=dev)
+
+    # Facing: the body's forward axis is the world image of SMPL's +z.
+    forward = global_orient[:, :, 2]                                     # [B, 3]
+    to_cam = torch.nn.functional.normalize(cam_centres - joints[:, None, 0], dim=-1)
+    facing_away = (-(forward[:, None] * to_cam).sum(-1)).clamp(0, 1)     # [B, C], 1 = back view
+    boost = 1 + model.back_facing_gain * facing_away
+
+    # Global rotation error, drawn in camera axes.
+    rot_std = torch.tensor(np.deg2rad(model.rot_deg), dtype=dt, device=dev)
+    omega = randn(B, C, 3) * rot_std * boost[..., None]
+    err_cam = axis_angle_to_matrix(omega)
+    err_world = cam_R.transpose(-1, -2) @ err_cam @ cam_R
+    go = err_world @ global_orient[:, None]
+
+    # Per-joint pose noise; self-occluded joints are those farther from the camera than the torso.
+    torso = joints[:, [0, 3, 6, 9]].mean(1)                              # [B, 3]
+    rel = joints[:, 1:1 + NUM_BODY_JOINTS] - torso[:, None]              # [B, 21, 3]
+    behind = (-(rel[:, None] * to_cam[:, :, None]).sum(-1) / 0.15).clamp(0, 1)   # [B, C, 21]
+    scale = torch.as_tensor(_JOINT_SCALE, dtype=dt, device=dev)
+    std = np.deg2rad(model.pose_deg) * scale * (1 + model.occlusion_gain * behind) * boost[..., None]
+    noise = axis_angle_to_matrix(randn(B, C, NUM_BODY_JOINTS, 3) * std[..., None] / np.sqrt(3))
+    bp = noise @ body_pose[:, None]
+
+    swapped = rand(B, C) < model.swap_prob
+    if bool(swapped.any()):
+        bp = torch.where(swapped[..., None, None, None], mirror_pose(bp), bp)
+
+    bt = betas[:, None] + randn(B, C, betas.shape[-1]) * model.betas_std
+    depth = 1 + randn(B, C) * model.depth_rel
+    offset = randn(B, C, 3) * model.image_plane_m
+    offset = offset - (offset * to_cam).sum(-1, keepdim=True) * to_cam  # across the ray only
+    missed = rand(B, C) < model.miss_prob
+    return ViewErrors(go, bp, bt, depth, offset, swapped, missed)

@@ -1,0 +1,53 @@
+"""``mvfuse train``: train fusion weights on synthetic multi-view data (or training-pair files)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import asdict, fields
+
+from multiview.cli import add_subcommand
+
+# Flags that override the config file; names and types come from TrainConfig.
+_FLAGS = ("body", "num_points", "frame", "steps", "batch_size", "lr", "pool_size", "refresh_every", "val_size",
+          "val_every", "seed", "errors_scale", "prior_steps", "threads", "device")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from fusion_model.train import TrainConfig
+
+    p = add_subcommand(sub, "train", "train fusion-network weights on synthetic multi-view data",
+                       "mvfuse train -o runs/standin --steps 1500   # the shipped default (see docs/fusion_model.md)")
+    p.add_argument("-o", "--output", required=True, metavar="DIR",
+                   help="output folder: model.safetensors + model.json, resume.pt, curves.png, history.json")
+    p.add_argument("--config", metavar="FILE", help="JSON or TOML file with TrainConfig keys; flags override it")
+    p.add_argument("--resume", action="store_true", help="continue from DIR/resume.pt")
+    p.add_argument("--data", nargs="+", metavar="NPZ", help="Fast SAM 3D Body training-pair files instead of synthetic data")
+    p.add_argument("--amass", nargs="+", metavar="NPZ", help="AMASS .npz motions as the pose source")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--json", action="store_true", help="print the final validation metrics as one JSON object")
+    defaults = TrainConfig()
+    types = {f.name: type(getattr(defaults, f.name)) for f in fields(TrainConfig)}
+    for name in _FLAGS:
+        p.add_argument("--" + name.replace("_", "-"), type=types[name], default=None,
+                       help=f"(default {getattr(defaults, name)!r})")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from fusion_model.train import TrainConfig, load_train_config, train
+
+    cfg = load_train_config(args.config) if args.config else TrainConfig()
+    over = {n: getattr(args, n) for n in _FLAGS if getattr(args, n) is not None}
+    if args.data:
+        over["data"] = list(args.data)
+    if args.amass:
+        over["amass"] = list(args.amass)
+    cfg = TrainConfig.from_dict({**asdict(cfg), **over}, "flags")
+    val = train(cfg, args.output, resume=args.resume, progress=not args.no_progress)
+    if args.json:
+        print(json.dumps(val))
+    else:
+        print(f"wrote {args.output}/model.safetensors + model.json "
+              f"(val fused MPJPE {val.get('fused_mpjpe_mm', float('nan')):.1f} mm)")
+    return 0
