@@ -165,12 +165,14 @@ class Tracker:
     _tracks: list[_Track] = field(default_factory=list, repr=False)
     _next_id: int = field(default=0, repr=False)
 
-    def update(self, positions: np.ndarray, timestamp: float) -> np.ndarray:
+    def update(self, positions: np.ndarray, timestamp: float, gate_scale: np.ndarray | None = None) -> np.ndarray:
         """Assign ids to the people of one frame.
 
         Args:
             positions: ``[K, 3]`` root positions, world frame, metres.
             timestamp: seconds; frames must come in increasing time.
+            gate_scale: ``[K]`` factor on ``max_distance`` per person (e.g. larger for a
+                single-view root, whose monocular depth jitters by decimetres); default 1.
 
         Returns:
             ``[K]`` int64 ids, stable over time.
@@ -186,9 +188,10 @@ class Tracker:
             # noisy (e.g. single-view) root must not lose a person standing still.
             cost = np.minimum(np.linalg.norm(pred[:, None] - pos[None], axis=-1),
                               np.linalg.norm(last[:, None] - pos[None], axis=-1))
-            rows, cols = linear_sum_assignment(cost)
+            gate = self.max_distance * (np.ones(len(pos)) if gate_scale is None else np.asarray(gate_scale, float))
+            rows, cols = linear_sum_assignment(cost / gate[None])
             for r, c in zip(rows, cols):
-                if cost[r, c] <= self.max_distance:
+                if cost[r, c] <= gate[c]:
                     tr = self._tracks[r]
                     dt = t - tr.time
                     if dt > 0:

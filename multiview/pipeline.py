@@ -44,6 +44,9 @@ ANCHOR_JOINTS = (0, 1, 2, 3, 4, 5, 6, 9, 12, 15, 16, 17)
 views: pelvis, hips, spine, knees, neck, head, shoulders. The trunk's joints move least under
 a monocular pose error; wrists and feet would add noise, not evidence."""
 
+SINGLE_VIEW_GATE = 2.0
+"""Factor on the tracker's distance gate for people seen by one camera (depth jitter)."""
+
 
 @dataclass(frozen=True)
 class FusedPerson:
@@ -333,11 +336,15 @@ class FusionPipeline:
     def track(rows: FusedRows, timestamps: np.ndarray, tracker: Tracker) -> None:
         """Assign stable ids to ``rows`` in place, frame by frame in time order, with ``tracker``.
 
-        ``timestamps[k]`` is the time of batch frame ``k``; the pelvis joint is tracked.
+        ``timestamps[k]`` is the time of batch frame ``k``; the pelvis joint is tracked. A person
+        seen by one camera gets :data:`SINGLE_VIEW_GATE` times the tracker's distance gate: its
+        root has the monocular depth error.
         """
         order = np.argsort(rows.frame, kind="stable")
         frames = rows.frame[order]
         starts = np.flatnonzero(np.r_[True, frames[1:] != frames[:-1]]) if len(frames) else np.zeros(0, np.int64)
         for a, b in zip(starts, np.r_[starts[1:], len(frames)]):
             idx = order[a:b]
-            rows.person_id[idx] = tracker.update(rows.joints[idx, 0], float(timestamps[frames[a]]))
+            single = (rows.detections[idx] >= 0).sum(axis=1) <= 1
+            gate = np.where(single, SINGLE_VIEW_GATE, 1.0)
+            rows.person_id[idx] = tracker.update(rows.joints[idx, 0], float(timestamps[frames[a]]), gate)

@@ -275,9 +275,6 @@ class Reconstruction:
                 if abs(o) >= 0.5 * period and est.distinct[n]:
                     offsets[n] = o
                     self.notes.append(f"camera '{n}': clock offset {o * 1e3:+.1f} ms found from the data (applied)")
-                elif abs(o) >= 0.5 * period:
-                    self.notes.append(f"camera '{n}': the data do not single out a clock offset (best "
-                                      f"{o * 1e3:+.1f} ms is not distinct); timestamps kept")
         self.offsets = offsets
         return match_frames(times, fps=cfg.fps, offsets=offsets)
 

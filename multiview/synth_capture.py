@@ -326,20 +326,16 @@ def match_people(result: Result, truth: Result) -> dict[int, int]:
 def result_accuracy(result: Result, truth: Result) -> Accuracy:
     """:class:`Accuracy` of a reconstruction against a synthetic capture's truth.
 
-    Frames are matched by timestamp (nearest truth frame), people by :func:`match_people`;
-    only estimated, not gap-filled frames count.
+    Frames are matched by timestamp (nearest truth frame); each estimated (not gap-filled)
+    person-frame is compared with the true person nearest to its root. Identity errors are
+    not accuracy errors here: :func:`match_people` checks identities.
     """
     k = np.clip(np.rint((result.timestamps - truth.timestamps[0]) * truth.fps).astype(np.int64), 0, truth.num_frames - 1)
-    js, gs, os_, gos = [], [], [], []
-    for p, q in match_people(result, truth).items():
-        v = result.valid[p] & ~result.filled[p]
-        js.append(result.joints[p, v])
-        gs.append(truth.joints[q, k[v]])
-        os_.append(result.global_orient[p, v])
-        gos.append(truth.global_orient[q, k[v]])
-    if not js:
-        return joint_accuracy(np.zeros((0, 24, 3)), np.zeros((0, 24, 3)))
-    return joint_accuracy(np.concatenate(js), np.concatenate(gs), np.concatenate(os_), np.concatenate(gos))
+    p, t = np.nonzero(result.valid & ~result.filled)
+    d = np.linalg.norm(result.joints[p, t, None, 0] - truth.joints[:, k[t], 0].transpose(1, 0, 2), axis=-1)
+    q = np.argmin(d, axis=1) if len(p) else np.zeros(0, np.int64)
+    return joint_accuracy(result.joints[p, t], truth.joints[q, k[t]], result.global_orient[p, t],
+                          truth.global_orient[q, k[t]])
 
 
 def input_accuracy(capture_dir: str | Path, truth: Result, body: BodyModel) -> dict[str, Accuracy]:
