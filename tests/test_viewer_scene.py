@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -49,10 +51,14 @@ def _result(P: int = 2, T: int = 6) -> Result:
 @pytest.fixture
 def app():
     result = _result()
-    views = lambda k: {n: tuple(result.joints[p, k] + 0.01 * c for p in range(2))  # noqa: E731
-                       for c, n in enumerate(("cam0", "cam1"))}
-    truth = lambda k: (result.joints[:, k] + 0.02, None)  # noqa: E731
-    content = SceneContent(result, _rig(), views_fn=views, truth_fn=truth)
+
+    def views(t: float) -> dict[str, tuple[np.ndarray, ...]]:
+        k = int(round(t * result.fps))
+        return {n: tuple(result.joints[p, k] + 0.01 * c for p in range(2)) for c, n in enumerate(("cam0", "cam1"))}
+
+    # The truth is the result moved 2 cm: root-aligned errors are zero, roots match people.
+    truth = dataclasses.replace(result, joints=result.joints + 0.02, valid=np.ones_like(result.valid))
+    content = SceneContent(result, _rig(), views_fn=views, truth=truth)
     a = InspectionApp(content, port=0)
     yield a
     a.stop()

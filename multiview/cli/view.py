@@ -10,10 +10,12 @@ from multiview.cli import add_subcommand
 def register(sub: argparse._SubParsersAction) -> None:
     p = add_subcommand(
         sub, "view", "show cameras, per-view inputs and fused bodies in the Viser web viewer",
-        "mvfuse view out/result.npz --rig out/capture/rig.toml   # then open the printed URL",
+        "mvfuse view mvfuse_demo/result.npz --capture mvfuse_demo/capture   # then open the printed URL",
     )
-    p.add_argument("target", nargs="?", help="a result .npz from 'mvfuse reconstruct' (omit with --rig for a rig-only view)")
-    p.add_argument("--rig", help="rig file (any format 'mvfuse rig convert' reads)")
+    p.add_argument("target", nargs="?",
+                   help="a result .npz from 'mvfuse reconstruct', or a capture directory (omit with --rig for a rig-only view)")
+    p.add_argument("--rig", help="rig file (any format 'mvfuse rig convert' reads; default: the capture's)")
+    p.add_argument("--capture", help="the capture the result came from: draws each camera's input and, if synthetic, the truth")
     p.add_argument("--body", help="body model file the result was made with (default: the stand-in when the result used it)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 picks a free one)")
@@ -27,9 +29,9 @@ def run(args: argparse.Namespace) -> int:
     from multiview.viewer import InspectionApp, serve
     from multiview.viewer.loading import content_from_paths
 
-    if args.target is None and args.rig is None:
-        raise ValueError("give a result file, or --rig RIG for a rig-only view")
-    content = content_from_paths(args.target, rig=args.rig, body=args.body)
+    if args.target is None and args.rig is None and args.capture is None:
+        raise ValueError("give a result file or a capture directory, or --rig RIG for a rig-only view")
+    content = content_from_paths(args.target, rig=args.rig, capture=args.capture, body=args.body)
     app = InspectionApp(content, host=args.host, port=args.port, frame=args.frame)
     if args.record or args.html:
         try:

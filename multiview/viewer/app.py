@@ -5,6 +5,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import shutil
 import threading
 import time
@@ -23,7 +25,9 @@ class InspectionApp:
     def __init__(self, content: SceneContent, *, host: str = "127.0.0.1", port: int = 8080,
                  fps: float | None = None, frame: int = 0) -> None:
         self.content = content
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        # viser prints its own banner even when not verbose; the CLI prints the URL itself.
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.scene = InspectionScene(self.server, content)
         self._frame_initial_camera()
         r = content.result
@@ -159,7 +163,8 @@ class InspectionApp:
 
     def stop(self) -> None:
         self._stop.set()
-        self.server.stop()
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server.stop()
 
 
 def serve(app: InspectionApp) -> None:

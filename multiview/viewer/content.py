@@ -51,7 +51,8 @@ class FrameContent:
     index: int
     timestamp: float
     people: tuple[PersonFrame, ...]
-    view_points: dict[str, tuple[np.ndarray, ...]] = field(default_factory=dict)  # camera -> per-person (N, 3)
+    view_points: dict[str, tuple[np.ndarray, ...]] = field(default_factory=dict)  # camera -> per detection (N, 3)
+    view_point_weights: dict[str, tuple[float, ...]] = field(default_factory=dict)  # camera -> per detection
     truth_joints: tuple[np.ndarray, ...] = ()  # per true person (24, 3)
     truth_vertices: tuple[np.ndarray, ...] = ()  # per true person (V, 3)
 
@@ -59,11 +60,8 @@ class FrameContent:
 BodyFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """(global_orient (P,3) aa world, body_pose (P,21,3) aa, betas (P,S), transl (P,3)) -> vertices (P,V,3)."""
 
-ViewsFn = Callable[[int], dict[str, tuple[np.ndarray, ...]]]
-"""frame index -> camera name -> per-person world-frame input surface points (N, 3)."""
-
-TruthFn = Callable[[int], tuple[np.ndarray, np.ndarray | None]]
-"""frame index -> (true joints (P, 24, 3), true vertices (P, V, 3) or None), world frame."""
+ViewsFn = Callable[[float], dict[str, tuple[np.ndarray, ...]]]
+"""time (s) -> camera name -> world-frame input surface points (N, 3) of each detection."""
 
 
 def body_fn_from_model(model: torch.nn.Module) -> BodyFn:
@@ -86,8 +84,21 @@ def root_aligned_mpjpe_mm(pred: np.ndarray, true: np.ndarray) -> float:
     return float(np.linalg.norm((pred - pred[0]) - (true - true[0]), axis=-1).mean() * 1e3)
 
 
+def nearest_frames(times: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Index into sorted ``times`` of the nearest entry to each of ``query`` (both seconds)."""
+    times = np.asarray(times, np.float64)
+    i = np.clip(np.searchsorted(times, query), 1, max(len(times) - 1, 1))
+    left = times[np.maximum(i - 1, 0)]
+    right = times[np.minimum(i, len(times) - 1)]
+    return np.where(np.abs(query - left) <= np.abs(right - query), i - 1, i).clip(0, len(times) - 1)
+
+
 class SceneContent:
-    """Per-frame content of a result, its rig and (optionally) its capture and truth."""
+    """Per-frame content of a result, its rig and optionally its capture's inputs and truth.
+
+    The timeline is the result's frames; without a result, the truth's; without either,
+    ``times`` (e.g. a capture's timestamps) or a single frame (a rig-only view).
+    """
 
     def __init__(
         self,
@@ -97,22 +108,36 @@ class SceneContent:
         body_fn: BodyFn | None = None,
         faces: np.ndarray | None = None,
         views_fn: ViewsFn | None = None,
-        truth_fn: TruthFn | None = None,
+        truth: Result | None = None,
+        times: np.ndarray | None = None,
     ) -> None:
-        if result is None and rig is None:
+        if result is None and rig is None and truth is None:
             raise ValueError("the viewer needs a result, a capture or a rig to show")
         if result is not None and rig is not None:
             missing = [n for n in result.camera_names if n not in rig.names]
             if missing:
                 raise ValueError(f"result cameras {missing} are not in the rig (it has {rig.names})")
-        self.result, self.rig = result, rig
-        self.body_fn, self.faces = body_fn, faces
-        self.views_fn, self.truth_fn = views_fn, truth_fn
+        self.result, self.rig, self.truth = result, rig, truth
+        self.body_fn, self.faces, self.views_fn = body_fn, faces, views_fn
+        if result is not None:
+            self.times = np.asarray(result.timestamps, np.float64)
+        elif truth is not None:
+            self.times = np.asarray(truth.timestamps, np.float64)
+        else:
+            self.times = np.asarray(times if times is not None else [0.0], np.float64)
+        self._truth_of: dict[int, int] = {}
+        self._truth_frame = np.zeros(len(self.times), np.int64)
+        if truth is not None:
+            self._truth_frame = nearest_frames(truth.timestamps, self.times)
+            if result is not None:
+                from multiview.synth_capture import match_people
+
+                self._truth_of = match_people(result, truth)
         self._errors: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
-        return self.result.num_frames if self.result is not None else 1
+        return len(self.times)
 
     @property
     def camera_names(self) -> list[str]:
@@ -120,14 +145,19 @@ class SceneContent:
             return self.rig.names
         return list(self.result.camera_names) if self.result is not None else []
 
+    def _error_mm(self, p: int, k: int) -> float | None:
+        r, q = self.result, self._truth_of.get(p)
+        if r is None or self.truth is None or q is None or not r.valid[p, k]:
+            return None
+        kt = self._truth_frame[k]
+        if not self.truth.valid[q, kt]:
+            return None
+        return root_aligned_mpjpe_mm(r.joints[p, k], self.truth.joints[q, kt])
+
     def frame(self, k: int) -> FrameContent:
         """Content of frame ``k`` (clamped to the valid range)."""
         k = int(np.clip(k, 0, self.num_frames - 1))
         people: list[PersonFrame] = []
-        truth_j: np.ndarray | None = None
-        truth_v: np.ndarray | None = None
-        if self.truth_fn is not None:
-            truth_j, truth_v = self.truth_fn(k)
         r = self.result
         if r is not None:
             verts = None
@@ -137,33 +167,52 @@ class SceneContent:
             order = [r.camera_names.index(n) if n in r.camera_names else -1 for n in self.camera_names]
             for p in range(r.num_people):
                 w = np.array([r.view_weights[p, k, c] if c >= 0 else 0.0 for c in order], np.float32)
-                err = None
-                if truth_j is not None and bool(r.valid[p, k]) and p < len(truth_j):
-                    err = root_aligned_mpjpe_mm(r.joints[p, k], truth_j[p])
                 people.append(PersonFrame(
                     int(r.person_ids[p]), bool(r.valid[p, k]), bool(r.single_view[p, k]),
-                    np.asarray(r.joints[p, k]), None if verts is None else verts[p], w, err,
+                    np.asarray(r.joints[p, k]), None if verts is None else verts[p], w, self._error_mm(p, k),
                 ))
+        truth_j: tuple[np.ndarray, ...] = ()
+        truth_v: tuple[np.ndarray, ...] = ()
+        if self.truth is not None:
+            t, kt = self.truth, self._truth_frame[k]
+            seen = [q for q in range(t.num_people) if t.valid[q, kt]]
+            truth_j = tuple(np.asarray(t.joints[q, kt]) for q in seen)
+            if self.body_fn is not None and seen:
+                truth_v = tuple(self.body_fn(t.global_orient[seen, kt], t.body_pose[seen, kt],
+                                             t.betas[seen, kt], t.transl[seen, kt]))
+        points = self.views_fn(float(self.times[k])) if self.views_fn is not None else {}
         return FrameContent(
-            index=k,
-            timestamp=float(r.timestamps[k]) if r is not None else 0.0,
-            people=tuple(people),
-            view_points=self.views_fn(k) if self.views_fn is not None else {},
-            truth_joints=tuple(truth_j) if truth_j is not None else (),
-            truth_vertices=tuple(truth_v) if truth_v is not None else (),
+            index=k, timestamp=float(self.times[k]), people=tuple(people),
+            view_points=points, view_point_weights=self._detection_weights(points, people),
+            truth_joints=truth_j, truth_vertices=truth_v,
         )
 
+    def _detection_weights(self, points: dict[str, tuple[np.ndarray, ...]],
+                           people: list[PersonFrame]) -> dict[str, tuple[float, ...]]:
+        """Each detection takes the fusion weight its camera got for the nearest fused person (1 m at most)."""
+        cams = self.camera_names
+        out: dict[str, tuple[float, ...]] = {}
+        live = [p for p in people if p.valid]
+        for name, dets in points.items():
+            c = cams.index(name) if name in cams else -1
+            ws = []
+            for pts in dets:
+                w = 1.0
+                if live and c >= 0 and len(pts):
+                    d = [np.linalg.norm(pts.mean(axis=0) - p.joints[0]) for p in live]
+                    if min(d) < 1.0:
+                        w = float(live[int(np.argmin(d))].view_weights[c])
+                ws.append(w)
+            out[name] = tuple(ws)
+        return out
+
     def per_frame_error_mm(self) -> np.ndarray:
-        """``(T,)`` mean over valid people of the root-aligned MPJPE vs truth (NaN where none)."""
+        """``(T,)`` mean over matched people of the root-aligned MPJPE vs truth (NaN where none)."""
         if self._errors is None:
-            T = self.num_frames
-            errs = np.full(T, np.nan)
-            if self.result is not None and self.truth_fn is not None:
-                r = self.result
-                for k in range(T):
-                    tj, _ = self.truth_fn(k)
-                    e = [root_aligned_mpjpe_mm(r.joints[p, k], tj[p])
-                         for p in range(min(r.num_people, len(tj))) if r.valid[p, k]]
+            errs = np.full(self.num_frames, np.nan)
+            if self.result is not None:
+                for k in range(self.num_frames):
+                    e = [x for p in range(self.result.num_people) if (x := self._error_mm(p, k)) is not None]
                     if e:
                         errs[k] = float(np.mean(e))
             self._errors = errs
@@ -185,4 +234,3 @@ class SceneContent:
         if r is None:
             return np.zeros((0, 3))
         return r.joints[person_index, r.valid[person_index], 0]
-

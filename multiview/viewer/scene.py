@@ -90,22 +90,27 @@ class InspectionScene:
             return
         people = self.content.result.num_people if self.content.result is not None else 0
         for c, name in enumerate(self.content.camera_names):
-            # One slot per person the result can hold, so later frames with more detections still draw.
-            for k in range(max(people, len(fc.view_points.get(name, ())))):
+            # Slots for as many detections as people (at least 4), so later, busier frames still draw.
+            for k in range(max(people, len(fc.view_points.get(name, ())), 4)):
                 node = f"/views/{name}/p{k}"
                 self.handles[node] = self.server.scene.add_point_cloud(
                     node, _HIDDEN, colors=camera_color(c), point_size=0.012,
                 )
 
     def _add_truth(self, fc: FrameContent) -> None:
-        faces = self.content.faces
-        for k, joints in enumerate(fc.truth_joints):
+        truth, faces = self.content.truth, self.content.faces
+        if truth is None:
+            return
+        rest = np.zeros((24, 3), np.float32)
+        for k in range(truth.num_people):
             base = f"/truth/{k}"
-            if k < len(fc.truth_vertices) and faces is not None:
+            if self.content.body_fn is not None and faces is not None:
+                verts = fc.truth_vertices[k] if k < len(fc.truth_vertices) else np.zeros((int(faces.max()) + 1, 3))
                 self.handles[base + "/mesh"] = self.server.scene.add_mesh_simple(
-                    base + "/mesh", fc.truth_vertices[k].astype(np.float32), faces.astype(np.uint32),
+                    base + "/mesh", verts.astype(np.float32), faces.astype(np.uint32),
                     color=(200, 200, 200), opacity=0.3, wireframe=True,
                 )
+            joints = fc.truth_joints[k] if k < len(fc.truth_joints) else rest
             self.handles[base + "/skeleton"] = self.server.scene.add_line_segments(
                 base + "/skeleton", _segments(joints), colors=(160, 160, 160), thickness=0.01,
             )
@@ -128,8 +133,8 @@ class InspectionScene:
                 h.visible = show and self.layer_visible["skeletons"]
             if (h := self.handles.get(base + "/trajectory")) is not None:
                 h.visible = self.layer_visible["trajectories"]
-        for c, name in enumerate(self.content.camera_names):
-            weights = [p.view_weights[c] for p in fc.people if p.valid]
+        for name in self.content.camera_names:
+            weights = fc.view_point_weights.get(name, ())
             k = 0
             while (h := self.handles.get(f"/views/{name}/p{k}")) is not None:
                 pts = fc.view_points.get(name, ())
@@ -142,13 +147,17 @@ class InspectionScene:
                 k += 1
             if (h := self.handles.get(f"/cameras/{name}")) is not None:
                 h.visible = self.camera_visible.get(name, True)
-        for k, joints in enumerate(fc.truth_joints):
-            if (h := self.handles.get(f"/truth/{k}/skeleton")) is not None:
-                h.points = _segments(joints)
-                h.visible = self.layer_visible["truth"]
-            if (h := self.handles.get(f"/truth/{k}/mesh")) is not None and k < len(fc.truth_vertices):
-                h.vertices = fc.truth_vertices[k].astype(np.float32)
-                h.visible = self.layer_visible["truth"]
+        k = 0
+        while (h := self.handles.get(f"/truth/{k}/skeleton")) is not None:
+            present = k < len(fc.truth_joints)
+            if present:
+                h.points = _segments(fc.truth_joints[k])
+            h.visible = present and self.layer_visible["truth"]
+            if (m := self.handles.get(f"/truth/{k}/mesh")) is not None:
+                if k < len(fc.truth_vertices):
+                    m.vertices = fc.truth_vertices[k].astype(np.float32)
+                m.visible = k < len(fc.truth_vertices) and self.layer_visible["truth"]
+            k += 1
         return fc
 
     def refresh(self) -> None:
