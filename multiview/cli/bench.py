@@ -18,6 +18,7 @@ _BENCHMARKS: tuple[str, ...] = (
     "calib",
     "teleop",
     "fusion",
+    "reconstruct",
 )
 
 
