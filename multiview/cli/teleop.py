@@ -22,6 +22,7 @@ class TeleopSetup:
     runtime: object  # TeleopRuntime
     rig: object  # calib.Rig
     description: str
+    workdir: object = None  # tempfile.TemporaryDirectory holding a simulated capture, kept alive with the runtime
 
 
 def _load_rig(path: str | None, fallback=None):  # noqa: ANN001, ANN202 - calib.Rig | None
@@ -60,6 +61,17 @@ def build_runtime(args: argparse.Namespace) -> TeleopSetup:
     from multiview.teleop.sources import ReplayFaults, capture_sources, live_sources, parse_source_spec
 
     kind, items = parse_source_spec(args.source)
+    workdir = None
+    if kind == "synthetic":
+        import tempfile
+
+        from multiview.synth_capture import SynthCaptureConfig, synth_capture
+
+        workdir = tempfile.TemporaryDirectory(prefix="mvfuse_teleop_synthetic_")
+        frames = max(2, int(round(float(items[0]) * 30.0)))
+        synth_capture(Path(workdir.name) / "capture", SynthCaptureConfig(cameras=2, people=1, frames=frames,
+                                                                          fps=30.0, seed=args.seed))
+        kind, items = "replay", [str(Path(workdir.name) / "capture")]
     estimator_name = args.estimator or ("replay" if kind == "replay" else "sam3d")
     if kind == "replay":
         from multiview.capture import read_capture
@@ -98,7 +110,7 @@ def build_runtime(args: argparse.Namespace) -> TeleopSetup:
     runtime = TeleopRuntime(sources, estimator, pipeline_fuse(pipeline), pub, config)
     desc = (f"{len(sources)} cameras {rig.names} from {args.source}, estimator {estimator_name}, "
             f"{args.protocol} at {args.rate:g} Hz on {pub.endpoint} (lag {args.lag * 1e3:.0f} ms)")
-    return TeleopSetup(runtime, rig, desc)
+    return TeleopSetup(runtime, rig, desc, workdir)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -133,7 +145,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rig", help="rig file (any format `mvfuse rig formats` lists); default: the capture's rig")
     p.add_argument("--source", required=True,
                    help="replay:DIR (a capture, at its real pace) | camera:0,1 (device indices or RTSP URLs) | "
-                        "video:A.mp4,B.mp4 | realsense:SERIAL0,SERIAL1; cameras in rig order")
+                        "video:A.mp4,B.mp4 | realsense:SERIAL0,SERIAL1 | synthetic[:SECONDS] (a simulated "
+                        "two-camera capture, stand-in body, replayed); cameras in rig order")
     p.add_argument("--estimator", choices=ESTIMATORS, default=None,
                    help="replay: the capture's recorded predictions; sam3d: SAM 3D Body on the images "
                         "(default: replay for replay sources, else sam3d)")
@@ -168,7 +181,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--loop", action="store_true", help="start the recording over at its end")
     g.add_argument("--jitter", type=float, default=0.0, help="inject up to this many s of delivery jitter per frame")
     g.add_argument("--drop", type=float, default=0.0, help="inject frame drops with this probability")
-    g.add_argument("--seed", type=int, default=0, help="seed of injected jitter and drops")
+    g.add_argument("--seed", type=int, default=0, help="seed of injected jitter and drops (and of --source synthetic)")
     g.add_argument("--estimator-delay", type=float, default=0.0,
                    help="replay estimator: seconds each call takes, to rehearse a real estimator's latency")
     g = p.add_argument_group("SAM 3D Body estimator")

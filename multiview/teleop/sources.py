@@ -395,12 +395,23 @@ def parse_source_spec(spec: str) -> tuple[str, list[str]]:
     """``"camera:0,1"`` -> ``("camera", ["0", "1"])``.
 
     Kinds: ``replay:DIR``, ``camera:IDX|URL,...`` (device indices or RTSP/HTTP URLs),
-    ``video:FILE,...``, ``realsense:SERIAL,...``.
+    ``video:FILE,...``, ``realsense:SERIAL,...``, ``synthetic[:SECONDS]`` (a simulated
+    two-camera capture, default 10 s).
     """
+    if spec == "synthetic":
+        spec = "synthetic:10"
     kind, sep, rest = spec.partition(":")
-    kinds = ("replay", "camera", "video", "realsense")
+    kinds = ("replay", "camera", "video", "realsense", "synthetic")
     if not sep or kind not in kinds:
         raise ValueError(f"--source {spec!r}: expected KIND:ARGS with KIND in {kinds}, e.g. camera:0,1")
+    if kind == "synthetic":
+        try:
+            seconds = float(rest)
+        except ValueError:
+            raise ValueError(f"--source {spec!r}: synthetic:SECONDS needs a number of seconds") from None
+        if not 0.2 <= seconds <= 3600:
+            raise ValueError(f"--source {spec!r}: seconds must be in [0.2, 3600]")
+        return kind, [rest]
     items = [rest] if kind == "replay" else [s for s in rest.split(",") if s]
     if not items or not items[0]:
         raise ValueError(f"--source {spec!r}: nothing given after '{kind}:'")
