@@ -131,3 +131,32 @@ def test_replay_disconnect_then_reconnect_and_loop():
     stamps = np.array([f.timestamp for f in seen])
     assert np.all(np.diff(stamps) > 0) and stamps.max() > ts[-1]  # looped, timestamps keep increasing
     assert any(f.timestamp > 0.16 for f in seen)  # came back after the disconnect
+
+
+def test_opencv_video_file_source(tmp_path):
+    import cv2
+
+    from multiview.teleop.sources import OpenCVSource
+
+    path = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 20.0, (64, 48))
+    for k in range(10):
+        img = np.zeros((48, 64, 3), np.uint8)
+        img[..., 2] = 25 * k  # red in BGR, rising frame by frame
+        writer.write(img)
+    writer.release()
+    src = OpenCVSource("a", str(path))
+    src.open()
+    frames = []
+    with pytest.raises(EndOfStream):
+        while True:
+            frames.append(src.read(1.0))
+    src.close()
+    assert [f.index for f in frames] == list(range(10))
+    np.testing.assert_allclose([f.timestamp for f in frames], np.arange(10) / 20.0, atol=1e-6)
+    host = np.array([f.host_time for f in frames])
+    assert np.diff(host).min() > 0.03  # played at its 20 fps, not as fast as it decodes
+    red = [int(np.median(f.image[..., 0])) for f in frames]  # RGB now
+    assert red == sorted(red) and red[-1] > 200
+    with pytest.raises(SourceDisconnected, match="cannot open"):
+        OpenCVSource("b", str(tmp_path / "missing.avi")).open()

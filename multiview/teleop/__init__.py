@@ -1,4 +1,28 @@
-"""Live two-camera teleop: capture -> estimate -> sync -> fuse -> filter -> fixed-rate ZMQ stream.
+"""Live two-camera teleop: capture -> sync -> estimate -> fuse -> filter -> fixed-rate ZMQ stream.
 
 See docs/stream_schema.md for the message format and ``mvfuse teleop --help``.
 """
+
+from multiview.teleop.estimator import ReplayEstimator as ReplayEstimator
+from multiview.teleop.estimator import Sam3dBodyEstimator as Sam3dBodyEstimator
+from multiview.teleop.filters import BodyFilterParams as BodyFilterParams
+from multiview.teleop.filters import LiveFilter as LiveFilter
+from multiview.teleop.filters import OneEuroFilter as OneEuroFilter
+from multiview.teleop.filters import OneEuroParams as OneEuroParams
+from multiview.teleop.fuse import FuseFn as FuseFn
+from multiview.teleop.fuse import person_state as person_state
+from multiview.teleop.fuse import pipeline_fuse as pipeline_fuse
+from multiview.teleop.matching import FrameMatcher as FrameMatcher
+from multiview.teleop.matching import FrameSet as FrameSet
+from multiview.teleop.publisher import PoseBuffer as PoseBuffer
+from multiview.teleop.publisher import StreamPublisher as StreamPublisher
+from multiview.teleop.runtime import RuntimeConfig as RuntimeConfig
+from multiview.teleop.runtime import TeleopRuntime as TeleopRuntime
+from multiview.teleop.schema import PersonState as PersonState
+from multiview.teleop.schema import StreamMessage as StreamMessage
+from multiview.teleop.sources import Frame as Frame
+from multiview.teleop.sources import OpenCVSource as OpenCVSource
+from multiview.teleop.sources import RealSenseSource as RealSenseSource
+from multiview.teleop.sources import ReplayFaults as ReplayFaults
+from multiview.teleop.sources import ReplaySource as ReplaySource
+from multiview.teleop.subscriber import StreamSubscriber as StreamSubscriber
