@@ -16,6 +16,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a result .npz from 'mvfuse reconstruct', or a capture directory (omit with --rig for a rig-only view)")
     p.add_argument("--rig", help="rig file (any format 'mvfuse rig convert' reads; default: the capture's)")
     p.add_argument("--capture", help="the capture the result came from: draws each camera's input and, if synthetic, the truth")
+    p.add_argument("--live", metavar="ENDPOINT",
+                   help="follow a teleop stream instead of a file, e.g. tcp://127.0.0.1:5556 (what the robot receives)")
     p.add_argument("--body", help="body model file the result was made with (default: the stand-in when the result used it)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 picks a free one)")
@@ -29,6 +31,8 @@ def run(args: argparse.Namespace) -> int:
     from multiview.viewer import InspectionApp, serve
     from multiview.viewer.loading import content_from_paths
 
+    if args.live:
+        return run_live(args)
     if args.target is None and args.rig is None and args.capture is None:
         raise ValueError("give a result file or a capture directory, or --rig RIG for a rig-only view")
     content = content_from_paths(args.target, rig=args.rig, capture=args.capture, body=args.body)
@@ -48,4 +52,17 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"viewer at {app.url}  (Ctrl-C to stop)", flush=True)
     serve(app)
+    return 0
+
+
+def run_live(args: argparse.Namespace) -> int:
+    from calib import load_rig
+    from fusion_model import load_body_model
+    from multiview.viewer.live import LiveViewer, serve_live
+
+    rig = load_rig(args.rig) if args.rig else None
+    viewer = LiveViewer(args.live, rig=rig, body_model=load_body_model(args.body or "standin"),
+                        host=args.host, port=args.port)
+    print(f"viewer at {viewer.url}, following {args.live}  (Ctrl-C to stop)", flush=True)
+    serve_live(viewer)
     return 0

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 import viser
 
+from calib import Rig
 from fusion_model.rotations import matrix_to_quat_wxyz
 from fusion_model.skeleton import BONES
 from multiview.viewer.content import FrameContent, SceneContent, camera_color, person_color
@@ -26,8 +27,24 @@ _BONES = np.array(BONES, dtype=np.int64)
 _HIDDEN = np.zeros((1, 3), np.float32)
 
 
-def _segments(joints: np.ndarray) -> np.ndarray:
-    """``(24, 3)`` joints -> ``(23, 2, 3)`` bone segments."""
+def add_camera_nodes(server: viser.ViserServer, rig: Rig, scale: float = 0.25) -> dict[str, object]:
+    """A labelled frustum per camera at its pose (viser takes camera-to-world, OpenCV axes)."""
+    handles: dict[str, object] = {}
+    rms = {k[4:]: v for k, v in rig.metadata.items() if k.startswith("rms:")}
+    for i, cam in enumerate(rig.cameras):
+        wxyz = matrix_to_quat_wxyz(torch.tensor(cam.R.T)).numpy()
+        name = f"/cameras/{cam.name}"
+        handles[name] = server.scene.add_camera_frustum(
+            name, fov=cam.vertical_fov, aspect=cam.width / cam.height, scale=scale,
+            color=camera_color(i), wxyz=wxyz, position=cam.center,
+        )
+        label = cam.name + (f"  {float(rms[cam.name]):.2f} px" if cam.name in rms else "")
+        handles[name + "/label"] = server.scene.add_label(name + "/label", label)
+    return handles
+
+
+def bone_segments(joints: np.ndarray) -> np.ndarray:
+    """``(24, 3)`` joints -> ``(23, 2, 3)`` float32 bone segments for ``add_line_segments``."""
     return np.stack([joints[_BONES[:, 0]], joints[_BONES[:, 1]]], axis=1).astype(np.float32)
 
 
@@ -51,19 +68,8 @@ class InspectionScene:
 
     # -- building ------------------------------------------------------------
     def _add_cameras(self, scale: float) -> None:
-        rig = self.content.rig
-        if rig is None:
-            return
-        rms = {k[4:]: v for k, v in rig.metadata.items() if k.startswith("rms:")}
-        for i, cam in enumerate(rig.cameras):
-            wxyz = matrix_to_quat_wxyz(torch.tensor(cam.R.T)).numpy()
-            name = f"/cameras/{cam.name}"
-            self.handles[name] = self.server.scene.add_camera_frustum(
-                name, fov=cam.vertical_fov, aspect=cam.width / cam.height, scale=scale,
-                color=camera_color(i), wxyz=wxyz, position=cam.center,
-            )
-            label = cam.name + (f"  {float(rms[cam.name]):.2f} px" if cam.name in rms else "")
-            self.handles[name + "/label"] = self.server.scene.add_label(name + "/label", label)
+        if self.content.rig is not None:
+            self.handles.update(add_camera_nodes(self.server, self.content.rig, scale))
 
     def _add_people(self, fc: FrameContent) -> None:
         faces = self.content.faces
@@ -76,7 +82,7 @@ class InspectionScene:
                     color=person_color(i), opacity=0.85,
                 )
             self.handles[base + "/skeleton"] = self.server.scene.add_line_segments(
-                base + "/skeleton", _segments(person.joints), colors=person_color(i), thickness=0.015,
+                base + "/skeleton", bone_segments(person.joints), colors=person_color(i), thickness=0.015,
             )
             traj = self.content.root_trajectory(i)
             if r is not None and len(traj) > 1:
@@ -112,7 +118,7 @@ class InspectionScene:
                 )
             joints = fc.truth_joints[k] if k < len(fc.truth_joints) else rest
             self.handles[base + "/skeleton"] = self.server.scene.add_line_segments(
-                base + "/skeleton", _segments(joints), colors=(160, 160, 160), thickness=0.01,
+                base + "/skeleton", bone_segments(joints), colors=(160, 160, 160), thickness=0.01,
             )
 
     # -- updating ------------------------------------------------------------
@@ -129,7 +135,7 @@ class InspectionScene:
                 h.opacity = 0.45 if person.single_view else 0.85
                 h.visible = show and self.layer_visible["meshes"]
             if (h := self.handles.get(base + "/skeleton")) is not None:
-                h.points = _segments(person.joints)
+                h.points = bone_segments(person.joints)
                 h.visible = show and self.layer_visible["skeletons"]
             if (h := self.handles.get(base + "/trajectory")) is not None:
                 h.visible = self.layer_visible["trajectories"]
@@ -151,7 +157,7 @@ class InspectionScene:
         while (h := self.handles.get(f"/truth/{k}/skeleton")) is not None:
             present = k < len(fc.truth_joints)
             if present:
-                h.points = _segments(fc.truth_joints[k])
+                h.points = bone_segments(fc.truth_joints[k])
             h.visible = present and self.layer_visible["truth"]
             if (m := self.handles.get(f"/truth/{k}/mesh")) is not None:
                 if k < len(fc.truth_vertices):
