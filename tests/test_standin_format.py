@@ -56,8 +56,7 @@ def test_metadata_says_standin_not_smpl(standin):
     assert "stand-in" in text and "NOT SMPL" in text and "License-free" in text and "mvfuse" in text
     for meaning in SHAPE_MEANINGS:  # every shape direction is documented in the file itself
         assert meaning in text
-    assert not np.any(standin["posedirs"])  # documented: no pose correctives
-    assert "posedirs are all zero" in text
+    assert "dual-quaternion" in text  # how the pose correctives were made
 
 
 def test_write_npz_round_trip(standin, tmp_path):

@@ -5,20 +5,19 @@ from __future__ import annotations
 import numpy as np
 
 from fusion_model.skeleton import MIRROR, NUM_JOINTS, PARENTS
+from fusion_model.standin._correctives import pose_correctives, symmetrize_posedirs
 from fusion_model.standin._mesh import mesh_body
 from fusion_model.standin._regressor import joint_regressor
 from fusion_model.standin._shape import SHAPE_MEANINGS, shape_directions
 from fusion_model.standin._skinning import bind
 
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"
 """Bump when the generated arrays change; it keys the on-disk cache."""
 
 MODEL_KIND = "mvfuse-standin"
 
 SMPL_ROOT_PARENT = 4294967295
 """SMPL files store the root's parent as uint32 -1."""
-
-NUM_POSE_BASIS = 207  # 23 joints x 9 rotation-matrix entries, as in SMPL
 
 
 def _description() -> str:
@@ -27,7 +26,9 @@ def _description() -> str:
         f"(fusion_model.standin, generator version {GENERATOR_VERSION}) from a smooth union of ellipsoids",
         "and tapered capsules along SMPL's 24-joint skeleton. SMPL-format arrays: same keys, same joint",
         "order and kinematic tree, same rest frame (T-pose, y up, facing +z, left along +x, metres).",
-        "posedirs are all zero: the stand-in has no pose-corrective blend shapes.",
+        "posedirs: pose correctives of the knees, ankles, feet, elbows, wrists and hands, fitted per",
+        "joint to dual-quaternion skinning of the same mesh (they keep bent and twisted limbs from",
+        "collapsing, as SMPL's learned ones do); hips, shoulders and spine have none (zero columns).",
         "Shape directions (betas, metres per unit; +-3 are the intended extremes):",
     ]
     lines += [f"  beta {i}: {m}" for i, m in enumerate(SHAPE_MEANINGS)]
@@ -56,7 +57,7 @@ def build_standin() -> dict[str, np.ndarray]:
         "J_regressor": regressor,
         "weights": binding.joint_weights,
         "shapedirs": shapedirs,
-        "posedirs": np.zeros((len(mesh.vertices), 3, NUM_POSE_BASIS)),
+        "posedirs": symmetrize_posedirs(pose_correctives(mesh.vertices, binding.joint_weights), mesh.mirror),
         "kintree_table": kintree,
         "model_kind": np.array(MODEL_KIND),
         "description": np.array(_description()),

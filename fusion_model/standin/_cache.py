@@ -12,8 +12,6 @@ import numpy as np
 
 from fusion_model.standin._build import GENERATOR_VERSION, build_standin
 
-_SOURCES = ("_anatomy.py", "_sdf.py", "_mesh.py", "_skinning.py", "_regressor.py", "_shape.py", "_build.py")
-
 
 def cache_dir() -> Path:
     """``$MVFUSE_CACHE`` if set, else ``$XDG_CACHE_HOME/mvfuse`` or ``~/.cache/mvfuse``."""
@@ -28,9 +26,8 @@ def _source_digest() -> str:
     # The generator's own source goes into the key too, so an edited generator never
     # serves arrays built by an older one.
     h = hashlib.sha256()
-    here = Path(__file__).parent
-    for name in _SOURCES:
-        h.update((here / name).read_bytes())
+    for path in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(path.name.encode() + b"\0" + path.read_bytes())
     return h.hexdigest()[:12]
 
 
@@ -72,6 +69,9 @@ def _cached_arrays() -> dict[str, np.ndarray]:
     arrays = build_standin()
     try:
         write_npz(path, arrays)
+        for old in path.parent.glob("standin-v*.npz"):  # earlier generators' builds
+            if old != path:
+                old.unlink(missing_ok=True)
     except OSError:
         pass  # a read-only cache location only costs a rebuild next time
     return arrays
@@ -87,7 +87,8 @@ def standin_arrays() -> dict[str, np.ndarray]:
     - ``J_regressor`` float64 ``(24, V)``, rows non-negative summing to 1
     - ``weights`` float64 ``(V, 24)`` skinning weights, rows non-negative summing to 1
     - ``shapedirs`` float64 ``(V, 3, 10)``, metres per unit beta (meanings in ``description``)
-    - ``posedirs`` float64 ``(V, 3, 207)``, all zero (no pose correctives)
+    - ``posedirs`` float64 ``(V, 3, 207)``, pose correctives (SMPL's layout: column
+      ``9 * (j - 1) + m`` multiplies entry ``m`` of ``R_j - I``), fitted to dual-quaternion skinning
     - ``kintree_table`` int64 ``(2, 24)``: parents (root 4294967295, as in SMPL files), ids
     - ``model_kind`` str ``"mvfuse-standin"``; ``description`` str
 
