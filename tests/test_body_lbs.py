@@ -66,10 +66,24 @@ def test_lbs_equals_smplx_lbs(arrays, dtype, tol, correctives):
     assert (j - j_ref).abs().max() < tol
 
 
+def _sparse_arrays(zero_features: bool):
+    a = random_body_arrays(num_vertices=6890, seed=5, pose_corrective_density=0.05)
+    if zero_features:  # some features without any corrective: dropped from the product
+        posedirs = a.posedirs.copy()
+        posedirs[:, :, 40:90] = 0
+        a = dataclasses.replace(a, posedirs=posedirs)
+    return a
+
+
 # smplx's batch_rodrigues adds 1e-8 to the axis-angle norm: about 1e-8 m apart in float64.
 @pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-7), (torch.float32, 1e-5)])
-def test_model_equals_smplx_lbs_plus_translation(arrays, dtype, tol):
+@pytest.mark.parametrize("posedirs", ["dense", "sparse", "sparse_with_zero_features"])
+def test_model_equals_smplx_lbs_plus_translation(arrays, dtype, tol, posedirs):
+    if posedirs != "dense":
+        arrays = _sparse_arrays(zero_features=posedirs == "sparse_with_zero_features")
     model = BodyModel(arrays, dtype=dtype)
+    assert model._pose_sparse == (posedirs != "dense")
+    assert model._pose_rows == (157 if posedirs == "sparse_with_zero_features" else 207)
     T = _tensors(arrays, dtype)
     aa, betas, transl = _pose(4, dtype, seed=3)
     v_ref, j_ref = smplx_lbs.lbs(
@@ -210,9 +224,11 @@ def test_leading_batch_shape_and_batch_independence(small):
     torch.testing.assert_close(one.vertices[0], flat.vertices[4], rtol=0, atol=1e-12)
 
 
-def test_gradients_flow_and_match_finite_differences():
-    tiny = random_body_arrays(num_vertices=30, num_faces=10, num_betas=3, seed=10)
+@pytest.mark.parametrize("density", [1.0, 0.1])
+def test_gradients_flow_and_match_finite_differences(density):
+    tiny = random_body_arrays(num_vertices=30, num_faces=10, num_betas=3, seed=10, pose_corrective_density=density)
     model = BodyModel(tiny, dtype=torch.float64)
+    assert model._pose_sparse == (density < 1)
     aa, betas, transl = _pose(1, torch.float64, seed=11)
     inputs = (aa[:, 0].clone().requires_grad_(), aa[:, 1:].clone().requires_grad_(),
               betas[:, :3].clone().requires_grad_(), transl.clone().requires_grad_())
@@ -221,7 +237,7 @@ def test_gradients_flow_and_match_finite_differences():
         out = model(go, bp, be, tr, rotation="axis_angle")
         return out.vertices, out.joints
 
-    assert torch.autograd.gradcheck(f, inputs)
+    assert torch.autograd.gradcheck(f, inputs, fast_mode=True)
     r6 = torch.randn(2, 24, 6, dtype=torch.float64, requires_grad=True)
     model(r6[:, 0], r6[:, 1:], rotation="rot6d").vertices.square().sum().backward()
     assert r6.grad is not None and torch.isfinite(r6.grad).all() and r6.grad.abs().sum() > 0

@@ -5,7 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+import warnings
+
 import numpy as np
+import scipy.sparse
 import torch
 from torch import nn
 
@@ -19,6 +22,8 @@ __all__ = ["BodyModel", "BodyOutput", "Rotation"]
 
 Rotation = Literal["matrix", "axis_angle", "rot6d"]
 _ROT_SIZE = {"axis_angle": 3, "rot6d": 6}
+_SPARSE_DENSITY = 0.2
+"""Pose correctives with at most this share of non-zeros are multiplied as a sparse matrix."""
 
 
 @dataclass(frozen=True)
@@ -82,30 +87,52 @@ class BodyModel(nn.Module):
         # Homogeneous rest joints: 4th coordinate 1 in the template, 0 in the directions.
         Jh_template = np.concatenate([J_template, np.ones((NUM_JOINTS, 1))], axis=1)
         Jh_dirs = np.concatenate([J_dirs, np.zeros((S, NUM_JOINTS, 1))], axis=2)
-        # One blend matrix for shape and pose: rows = S shape directions, then the
-        # 207 correctives negated because the pose feature used is I - R.
-        # Features whose correctives are all exactly zero are dropped (exact; the
-        # stand-in has none at all, SMPL has all 207).
+        # Blend matrices with columns coordinate-major (x of all vertices, then y,
+        # then z; see lbs._skin): S shape directions, then the pose correctives
+        # negated because the pose feature used is I - R. Features whose
+        # correctives are all exactly zero are dropped.
+        def coordinate_major(rows: np.ndarray) -> np.ndarray:
+            return rows.reshape(-1, V, 3).transpose(0, 2, 1).reshape(-1, 3 * V)
+
+        shape_rows = coordinate_major(arrays.shapedirs.reshape(V * 3, S).T)
         posedirs = arrays.posedirs.reshape(V * 3, NUM_POSE_BASIS).T
         pose_index = np.flatnonzero(np.any(posedirs != 0, axis=1))
+        pose_rows = coordinate_major(-posedirs[pose_index])
         self._pose_rows = len(pose_index)
-        blend = np.concatenate([arrays.shapedirs.reshape(V * 3, S).T, -posedirs[pose_index]], axis=0)
-        # Columns coordinate-major (x of all vertices, then y, then z): see lbs._skin.
-        blend = blend.reshape(-1, V, 3).transpose(0, 2, 1).reshape(-1, 3 * V)
+        # Mostly-zero correctives (the stand-in's) go through a CSR product that
+        # skips the exact zeros: same sums, a fraction of the memory traffic.
+        self._pose_sparse = 0 < pose_rows.size and np.count_nonzero(pose_rows) <= _SPARSE_DENSITY * pose_rows.size
 
-        def buffer(name: str, value: np.ndarray) -> None:
-            self.register_buffer(name, torch.as_tensor(np.ascontiguousarray(value), dtype=dtype), persistent=False)
+        def buffer(name: str, value: np.ndarray, type_: torch.dtype = dtype) -> None:
+            self.register_buffer(name, torch.as_tensor(np.ascontiguousarray(value), dtype=type_), persistent=False)
 
         buffer("v_template", arrays.v_template)
         buffer("J_regressor", arrays.J_regressor)
         buffer("_v_template_t", arrays.v_template.T.reshape(3 * V))
         buffer("_weights_t", arrays.weights.T)  # [24, V]
-        buffer("_blend", blend)  # [S + pose rows, 3*V]
-        self.register_buffer("_pose_index", torch.as_tensor(pose_index, dtype=torch.long), persistent=False)
+        buffer("_pose_index", pose_index, torch.long)
+        if self._pose_sparse:
+            csr = scipy.sparse.csr_matrix(pose_rows.T)  # [3V, pose rows]
+            buffer("_blend", shape_rows)  # [S, 3V]
+            # CSR pieces as plain buffers: .to() casts them and deepcopy works,
+            # which a sparse buffer would not allow.
+            buffer("_pose_crow", csr.indptr, torch.long)
+            buffer("_pose_col", csr.indices, torch.long)
+            buffer("_pose_values", csr.data)
+            with warnings.catch_warnings():  # torch says once per process that CSR is "beta"
+                warnings.simplefilter("ignore", UserWarning)
+                self._pose_csr()
+        else:
+            buffer("_blend", np.concatenate([shape_rows, pose_rows]))  # [S + pose rows, 3V]
         buffer("_Jh_template", Jh_template.reshape(NUM_JOINTS * 4))
         buffer("_Jh_dirs", Jh_dirs.reshape(S, NUM_JOINTS * 4))
         if device is not None:
             self.to(device)
+
+    def _pose_csr(self) -> torch.Tensor:
+        """The ``[3V, pose rows]`` sparse pose correctives (built per call from the plain buffers)."""
+        size = (3 * self.num_vertices, self._pose_rows)
+        return torch.sparse_csr_tensor(self._pose_crow, self._pose_col, self._pose_values, size, check_invariants=False)
 
     @property
     def dtype(self) -> torch.dtype:
@@ -249,6 +276,13 @@ class BodyModel(nn.Module):
             pose_feature = eye_minus_rot[:, 1:].reshape(n, NUM_POSE_BASIS)
             if rows < NUM_POSE_BASIS:
                 pose_feature = pose_feature.index_select(1, self._pose_index)
+        if rows and self._pose_sparse:
+            offsets = torch.mm(self._pose_csr(), pose_feature.T).T  # [n, 3V]
+            if betas_n is None:
+                v_posed_t = torch.add(self._v_template_t, offsets).view(n, 3, V)
+            else:
+                v_posed_t = torch.addmm(self._v_template_t, betas_n, self._blend).add_(offsets).view(n, 3, V)
+        elif rows:
             coeffs = pose_feature if betas_n is None else torch.cat([betas_n, pose_feature], dim=1)
             blend = self._blend[S:] if betas_n is None else self._blend
             v_posed_t = torch.addmm(self._v_template_t, coeffs, blend).view(n, 3, V)

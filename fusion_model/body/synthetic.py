@@ -16,9 +16,17 @@ __all__ = ["random_body_arrays"]
 
 
 def random_body_arrays(
-    num_vertices: int = 6890, num_faces: int = 13776, num_betas: int = 10, seed: int = 0
+    num_vertices: int = 6890,
+    num_faces: int = 13776,
+    num_betas: int = 10,
+    seed: int = 0,
+    pose_corrective_density: float = 1.0,
 ) -> BodyArrays:
-    """Random arrays with SMPL's sizes (defaults: 6890 vertices, 13776 faces, 10 betas); ``kind="random"``."""
+    """Random arrays with SMPL's sizes (defaults: 6890 vertices, 13776 faces, 10 betas); ``kind="random"``.
+
+    ``pose_corrective_density`` is the share of non-zero ``posedirs`` entries
+    (SMPL's are dense: 1.0).
+    """
     rng = np.random.default_rng(seed)
     V = num_vertices
     joints = np.zeros((NUM_JOINTS, 3))
@@ -34,13 +42,16 @@ def random_body_arrays(
     J_regressor = np.zeros((NUM_JOINTS, V))
     J_regressor[owner, np.arange(V)] = 1.0
     J_regressor /= J_regressor.sum(axis=1, keepdims=True)
+    posedirs = rng.normal(scale=0.002, size=(V, 3, NUM_POSE_BASIS))
+    if pose_corrective_density < 1.0:
+        posedirs *= rng.random(posedirs.shape) < pose_corrective_density
     return BodyArrays(
         v_template=v_template,
         faces=rng.integers(0, V, size=(num_faces, 3)).astype(np.int64),
         J_regressor=J_regressor,
         weights=weights,
         shapedirs=rng.normal(scale=0.01, size=(V, 3, num_betas)),
-        posedirs=rng.normal(scale=0.002, size=(V, 3, NUM_POSE_BASIS)),
+        posedirs=posedirs,
         parents=PARENTS,
         kind="random",
         source=f"random_body_arrays(seed={seed})",
