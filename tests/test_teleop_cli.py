@@ -36,7 +36,7 @@ def test_errors_are_clear(argv, msg, capsys):
 def test_synthetic_source_runs_and_reports_json(capsys, tmp_path):
     from test_teleop_pipeline import fusion_weights
 
-    code = main(["teleop", "--source", "synthetic:1.5", "--model", fusion_weights(tmp_path), "--publish",
+    code = main(["teleop", "--source", "synthetic:1.5", "--model", fusion_weights(), "--publish",
                  "tcp://127.0.0.1:*", "--duration", "3", "--json", "--stats-out", str(tmp_path / "s.json")])
     out = capsys.readouterr().out.strip().splitlines()
     assert code == 0

@@ -17,7 +17,7 @@ def test_demo_quick(tmp_path):
     spec = importlib.util.spec_from_file_location("teleop_demo", DEMO)
     demo = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(demo)
-    report = demo.main(["--quick", "--model", fusion_weights(tmp_path)])
+    report = demo.main(["--quick", "--model", fusion_weights()])
     assert report["received"] >= 0.9 * 50 * 2.0 - 5
     assert 45 < report["rate_hz"] < 55 and report["nan"] == 0
     assert report["with_person"] > 60 and report["fused_frames"] > 50

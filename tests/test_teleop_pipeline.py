@@ -3,8 +3,13 @@ capture streams the poses `mvfuse reconstruct` computes for that capture (up to 
 
 from __future__ import annotations
 
+import atexit
+import functools
+import shutil
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,9 +19,10 @@ from multiview.cli import build_parser
 pytestmark = pytest.mark.slow
 
 
-def fusion_weights(folder) -> str:
-    """The shipped weights, or -- until they ship -- a fixed-seed untrained network saved in
-    ``folder``: consistency between the live and the offline path does not depend on them."""
+@functools.cache
+def fusion_weights() -> str:
+    """The shipped weights, or -- until they ship -- a fixed-seed untrained network (made once
+    per test session): consistency between the live and the offline path does not depend on them."""
     from fusion_model.checkpoint import load_fusion_model
 
     try:
@@ -35,7 +41,9 @@ def fusion_weights(folder) -> str:
         arrays = load_body_arrays("standin")
         net = FusionModel(FusionNet(NetworkConfig()), load_body_model("standin"), default_indices(arrays, 1000),
                           arrays=arrays)
-        return str(save_checkpoint(folder / "model" / "model", net)[0].with_suffix(""))
+        folder = Path(tempfile.mkdtemp(prefix="mvfuse_test_weights_"))
+        atexit.register(shutil.rmtree, folder, ignore_errors=True)
+        return str(save_checkpoint(folder / "model", net)[0].with_suffix(""))
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +52,7 @@ def capture_and_model(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("teleop_pipe")
     synth_capture(root / "cap", SynthCaptureConfig(cameras=2, people=1, frames=45, seed=4))
-    return root / "cap", fusion_weights(root)
+    return root / "cap", fusion_weights()
 
 
 def _teleop(cap, model, extra: list[str]) -> list:
