@@ -22,7 +22,7 @@ import itertools
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from fusion_model.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
+from fusion_model.skeleton import JOINT_NAMES, MIRROR, NUM_JOINTS, PARENTS
 from fusion_model.standin._anatomy import REST_JOINTS
 
 NUM_POSE_BASIS = 9 * (NUM_JOINTS - 1)
@@ -112,8 +112,6 @@ def symmetrize_posedirs(posedirs: np.ndarray, mirror: np.ndarray) -> np.ndarray:
     ``S = diag(-1, 1, 1)``: feature entry ``(a, b)`` changes sign by ``S_aa S_bb``, and every
     corrective's x component changes sign.
     """
-    from fusion_model.skeleton import MIRROR
-
     sign = np.array([-1.0, 1.0, 1.0])
     feature_sign = np.outer(sign, sign).ravel()  # (9,)
     cols = np.concatenate([9 * (MIRROR[j] - 1) + np.arange(9) for j in range(1, NUM_JOINTS)])

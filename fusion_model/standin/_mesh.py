@@ -76,14 +76,15 @@ def _mirror_half(verts: np.ndarray, faces: np.ndarray) -> SymmetricMesh:
     return SymmetricMesh(all_verts, all_faces, mirror)
 
 
-def _neighbour_mean(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+def vertex_adjacency_mean(values: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Mean of ``values (V, ...)`` over each vertex's mesh neighbours (closed mesh ``faces``)."""
+    # In a closed mesh every undirected edge appears once per adjacent face, once each way.
     edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    acc = np.zeros_like(verts)
-    cnt = np.zeros(len(verts))
-    # Each undirected edge appears twice (once per adjacent face) in a closed mesh: both ways.
-    np.add.at(acc, edges[:, 0], verts[edges[:, 1]])
+    acc = np.zeros_like(values)
+    cnt = np.zeros(len(values))
+    np.add.at(acc, edges[:, 0], values[edges[:, 1]])
     np.add.at(cnt, edges[:, 0], 1.0)
-    return acc / cnt[:, None]
+    return acc / cnt.reshape((-1,) + (1,) * (values.ndim - 1))
 
 
 def _relax(mesh: SymmetricMesh, rounds: int) -> SymmetricMesh:
@@ -93,7 +94,7 @@ def _relax(mesh: SymmetricMesh, rounds: int) -> SymmetricMesh:
     for _ in range(rounds):
         g = body_sdf_gradient(v)
         n = g / np.linalg.norm(g, axis=1, keepdims=True)
-        move = _neighbour_mean(v, mesh.faces) - v
+        move = vertex_adjacency_mean(v, mesh.faces) - v
         v = v + 0.5 * (move - (move * n).sum(axis=1, keepdims=True) * n)
         for _ in range(2):  # Newton steps back onto the zero level set
             g = body_sdf_gradient(v)

@@ -5,8 +5,8 @@ so shapes are linear in betas and keep the vertex order. Bone-length directions 
 control points and carry each vertex along with the segments it is bound to, interpolated along
 each segment; girth directions push each vertex out along its surface normal by an amount that
 varies smoothly over the body (so the trunk and limbs thicken without creases where they meet);
-head size scales the head about its segment. Betas of
-+-3 are the intended extremes (as for SMPL's betas, roughly +-3 standard deviations).
+head size scales the head about its segment. Betas of +-3 are the intended extremes (as for
+SMPL's betas, roughly +-3 standard deviations); every direction is checked fold-free there.
 """
 
 from __future__ import annotations
@@ -15,8 +15,9 @@ import numpy as np
 
 from fusion_model.skeleton import JOINT_NAMES
 from fusion_model.standin._anatomy import POINT_NAMES, POINTS, REST_JOINTS, SEGMENTS
+from fusion_model.standin._mesh import vertex_adjacency_mean
 from fusion_model.standin._sdf import body_sdf, body_sdf_gradient
-from fusion_model.standin._skinning import Binding, vertex_adjacency_mean
+from fusion_model.standin._skinning import Binding
 
 MAX_BETA = 3.0
 """The intended extreme |beta|: directions are built to stay fold-free up to it."""
@@ -58,11 +59,24 @@ def _carry(binding: Binding, point_disp: np.ndarray) -> np.ndarray:
     return np.einsum("vs,vsk->vk", binding.segment_weights, per_seg)
 
 
-def _radial(binding: Binding, gain_by_owner: dict[str, float]) -> np.ndarray:
-    """``(V, 3)`` push away from segment axes by a fraction of the offset, per owning joint."""
-    gain = np.array([gain_by_owner.get(JOINT_NAMES[s.owner].removeprefix("left_").removeprefix("right_"), 0.0)
+def _segment_gains(by_owner: dict[str, float]) -> np.ndarray:
+    """``(S,)`` value per segment from its owning joint's name without ``left_``/``right_`` (0 if absent)."""
+    return np.array([by_owner.get(JOINT_NAMES[s.owner].removeprefix("left_").removeprefix("right_"), 0.0)
                      for s in SEGMENTS])
-    return np.einsum("vs,s,vsk->vk", binding.segment_weights, gain, binding.offset)
+
+
+def _radial(binding: Binding, fraction_by_owner: dict[str, float]) -> np.ndarray:
+    """``(V, 3)`` push away from segment axes by a fraction of the offset, per owning joint."""
+    return np.einsum("vs,s,vsk->vk", binding.segment_weights, _segment_gains(fraction_by_owner), binding.offset)
+
+
+def _lateral(binding: Binding, groups: list[tuple[tuple[str, ...], float]]) -> np.ndarray:
+    """``(V, 3)`` displacement when both sides' points ``groups`` (names, metres) move outward in x."""
+    d = np.zeros_like(POINTS)
+    for names, metres in groups:
+        for i, sign in _side_points(names):
+            d[i, 0] += sign * metres
+    return _carry(binding, d)
 
 
 def _growth_directions(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -86,9 +100,7 @@ def _inflate(faces: np.ndarray, growth: tuple[np.ndarray, np.ndarray], binding: 
 
     The per-vertex amount (plus ``extra (V,)``) is smoothed over the mesh so parts blend.
     """
-    gain = np.array([metres_by_owner.get(JOINT_NAMES[s.owner].removeprefix("left_").removeprefix("right_"), 0.0)
-                     for s in SEGMENTS])
-    amount = binding.segment_weights @ gain
+    amount = binding.segment_weights @ _segment_gains(metres_by_owner)
     if extra is not None:
         amount = amount + extra
     for _ in range(INFLATE_SMOOTHING_ROUNDS):
@@ -121,28 +133,20 @@ def shape_directions(vertices: np.ndarray, faces: np.ndarray, binding: Binding) 
     # 1 weight / girth, with the belly pushed forward
     growth = _growth_directions(vertices, faces)
     belly = binding.joint_weights[:, [0, 3, 6]].sum(axis=1) * np.clip(growth[0][:, 2], 0.0, 1.0) ** 2
-    girth = _inflate(faces, growth, binding, {"pelvis": 0.010, "spine1": 0.013, "spine2": 0.011,
-                                                "spine3": 0.008, "neck": 0.003, "collar": 0.004, "hip": 0.006,
-                                                "knee": 0.002, "shoulder": 0.004, "elbow": 0.0015},
-                     extra=0.008 * belly)
-    dirs.append(girth)
+    dirs.append(_inflate(faces, growth, binding, {"pelvis": 0.010, "spine1": 0.013, "spine2": 0.011,
+                                                  "spine3": 0.008, "neck": 0.003, "collar": 0.004, "hip": 0.006,
+                                                  "knee": 0.002, "shoulder": 0.004, "elbow": 0.0015},
+                         extra=0.008 * belly))
     # 2 leg length
     down = np.array([0.0, -1.0, 0.0])
     knees = [i for i, _ in _side_points(("knee",))]
     feet = [i for i, _ in _side_points(("ankle", "foot", "toe", "heel"))]
     dirs.append(_carry(binding, _points_moved([(knees, 0.02 * down), (feet, 0.04 * down)])))
-    # 3 arm length, 4 shoulder width, 5 hip width: lateral moves, mirrored by side
-    def lateral(groups: list[tuple[tuple[str, ...], float]]) -> np.ndarray:
-        d = np.zeros_like(POINTS)
-        for names, metres in groups:
-            for i, sign in _side_points(names):
-                d[i, 0] += sign * metres
-        return _carry(binding, d)
-
-    dirs.append(lateral([(("elbow",), 0.013), (("wrist", "hand", "fingertip"), 0.026)]))
-    dirs.append(lateral([(("collar",), 0.005),
-                         (("shoulder", "elbow", "wrist", "hand", "fingertip"), 0.012)]))
-    dirs.append(lateral([(("hip", "knee", "ankle", "foot", "toe", "heel"), 0.008)]))
+    # 3 arm length, 4 shoulder width, 5 hip width
+    dirs.append(_lateral(binding, [(("elbow",), 0.013), (("wrist", "hand", "fingertip"), 0.026)]))
+    dirs.append(_lateral(binding, [(("collar",), 0.005),
+                                   (("shoulder", "elbow", "wrist", "hand", "fingertip"), 0.012)]))
+    dirs.append(_lateral(binding, [(("hip", "knee", "ankle", "foot", "toe", "heel"), 0.008)]))
     # 6 torso length
     up = np.array([0.0, 1.0, 0.0])
     upper = [_point(n) for n in ("spine3", "neck", "head", "head_top")]
@@ -153,8 +157,7 @@ def shape_directions(vertices: np.ndarray, faces: np.ndarray, binding: Binding) 
     head = _points_moved([([_point("head_top")], 0.06 * (POINTS[_point("head_top")] - REST_JOINTS[15]))])
     dirs.append(_carry(binding, head) + _radial(binding, {"head": 0.06}))
     # 8 limb thickness
-    dirs.append(_inflate(faces, growth, binding, {"hip": 0.005, "knee": 0.0035, "shoulder": 0.003,
-                                                    "elbow": 0.0025}))
+    dirs.append(_inflate(faces, growth, binding, {"hip": 0.005, "knee": 0.0035, "shoulder": 0.003, "elbow": 0.0025}))
     # 9 neck length
     dirs.append(_carry(binding, _points_moved([([_point("head"), _point("head_top")], 0.008 * up)])))
     return np.stack([_fold_free(d, vertices, faces) for d in dirs], axis=-1)

@@ -2,9 +2,9 @@
 
 Each vertex is softly assigned to the bone segments of :data:`._anatomy.SEGMENTS` by a softmax
 of its distance to each segment divided by that segment's flesh radius (so a thick trunk and a
-thin forearm compete fairly). The assignment is smoothed by a few rounds of neighbour averaging
-on the mesh, so weights fall off over a few centimetres around each joint, then summed per
-owning joint. The same per-segment assignment, with each vertex's position along its segments,
+thin forearm compete fairly). The assignment is smoothed by rounds of neighbour averaging on the
+mesh, so weights fall off over several centimetres around each joint, then summed per owning
+joint and pruned to at most four influences per vertex. The same per-segment assignment, with each vertex's position along its segments,
 drives the shape directions (:mod:`._shape`).
 """
 
@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion_model.skeleton import MIRROR, NUM_JOINTS
-from fusion_model.standin._anatomy import POINTS, SEGMENTS
-from fusion_model.standin._mesh import SymmetricMesh
+from fusion_model.standin._anatomy import POINT_MIRROR, POINTS, SEGMENTS
+from fusion_model.standin._mesh import SymmetricMesh, vertex_adjacency_mean
 
 TEMPERATURE = 0.2
 """Softmax temperature on radius-normalised distances: smaller means sharper part boundaries."""
@@ -38,16 +38,6 @@ class Binding:
     along: np.ndarray  # (V, S) position along each segment, 0 at its start, 1 at its end
     offset: np.ndarray  # (V, S, 3) vertex minus its closest point on each segment, metres
     joint_weights: np.ndarray  # (V, 24) skinning weights (SMPL's ``weights``), rows sum to 1
-
-
-def vertex_adjacency_mean(values: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Mean of ``values (V, ...)`` over each vertex's mesh neighbours (closed mesh ``faces``)."""
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    acc = np.zeros_like(values)
-    cnt = np.zeros(len(values))
-    np.add.at(acc, edges[:, 0], values[edges[:, 1]])
-    np.add.at(cnt, edges[:, 0], 1.0)
-    return acc / cnt.reshape((-1,) + (1,) * (values.ndim - 1))
 
 
 def _segment_geometry(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -104,8 +94,6 @@ def _sparsify(weights: np.ndarray) -> np.ndarray:
 
 
 def _mirror_segment(k: int) -> int:
-    from fusion_model.standin._anatomy import POINT_MIRROR
-
     s = SEGMENTS[k]
     a, b = POINT_MIRROR[s.a], POINT_MIRROR[s.b]
     for m, t in enumerate(SEGMENTS):
