@@ -211,3 +211,15 @@ def test_soak_memory_stays_flat():
     late = np.median([m for t, m in rss if t > 16])
     assert late - early < 8.0, rss
     assert rt.stats.summary()["counters"]["fused_frames"] > 0.9 * 19 * FPS
+
+
+def test_camera_disconnect_and_reconnect():
+    sources, lookups = replay_setup(2.0, {"right": ReplayFaults(disconnects=((0.6, 0.6),))})
+    rt, got = run_runtime(sources, ReplayEstimator(lookups), 2.1, RuntimeConfig(stall_s=0.15))
+    start = sources[0].start_at + (time.time() - time.monotonic())
+    phase = lambda a, b: [r.message for r in got if a <= r.recv_time - start < b]  # noqa: E731
+    assert all(m.people and m.single_view for m in phase(0.85, 1.15))
+    assert all(m.people and not m.single_view for m in phase(1.5, 1.9))  # back, two views again
+    f, c = rt.stats.faults.counts, rt.stats.counters
+    assert f["camera_disconnected:right"] == 1 and c["camera_opened:right"] >= 2
+    assert not any(r.has_nan() for r in got)

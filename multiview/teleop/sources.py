@@ -427,6 +427,10 @@ def live_sources(kind: str, items: Sequence[str], names: Sequence[str]) -> list[
     if kind == "video":
         return [OpenCVSource(n, s) for n, s in zip(names, items)]
     if kind == "realsense":
+        import importlib.util
+
+        if importlib.util.find_spec("pyrealsense2") is None:
+            raise ValueError("realsense sources need pyrealsense2: pip install 'mvfuse[realsense]' (or pyrealsense2)")
         return [RealSenseSource(s, name=n) for n, s in zip(names, items)]
     raise ValueError(f"not a live source kind: {kind!r}")
 
