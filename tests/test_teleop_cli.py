@@ -26,6 +26,7 @@ def test_source_specs():
     (["--source", "replay:/nonexistent/capture"], "nonexistent"),
     (["--source", "camera:0,1"], "--rig is required"),
     (["--source", "synthetic:1", "--rate", "0"], "--rate must be > 0"),
+    (["--source", "camera:0,1", "--estimator", "synthetic"], "use it with --source synthetic"),
 ])
 def test_errors_are_clear(argv, msg, capsys):
     assert main(["teleop", *argv]) == 1

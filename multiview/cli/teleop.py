@@ -12,7 +12,7 @@ from pathlib import Path
 from multiview.cli import add_subcommand
 from multiview.teleop.publisher import DEFAULT_ENDPOINT, PROTOCOLS
 
-ESTIMATORS = ("replay", "sam3d")
+ESTIMATORS = ("replay", "sam3d", "synthetic")
 
 
 @dataclass
@@ -61,6 +61,10 @@ def build_runtime(args: argparse.Namespace) -> TeleopSetup:
     from multiview.teleop.sources import ReplayFaults, capture_sources, live_sources, parse_source_spec
 
     kind, items = parse_source_spec(args.source)
+    if args.estimator == "synthetic" and kind != "synthetic":
+        raise ValueError("--estimator synthetic gives the simulator's predictions of a simulated scene: "
+                         "use it with --source synthetic[:SECONDS]")
+    estimator_name = args.estimator or {"replay": "replay", "synthetic": "synthetic"}.get(kind, "sam3d")
     workdir = None
     if kind == "synthetic":
         import tempfile
@@ -72,7 +76,6 @@ def build_runtime(args: argparse.Namespace) -> TeleopSetup:
         synth_capture(Path(workdir.name) / "capture", SynthCaptureConfig(cameras=2, people=1, frames=frames,
                                                                           fps=30.0, seed=args.seed))
         kind, items = "replay", [str(Path(workdir.name) / "capture")]
-    estimator_name = args.estimator or ("replay" if kind == "replay" else "sam3d")
     if kind == "replay":
         from multiview.capture import read_capture
 
@@ -91,7 +94,7 @@ def build_runtime(args: argparse.Namespace) -> TeleopSetup:
         sources = live_sources(kind, items, rig.names)
         capture = None
         topology = "mhr"
-    if estimator_name == "replay":
+    if estimator_name in ("replay", "synthetic"):
         if capture is None:
             raise ValueError("--estimator replay needs --source replay:DIR (recorded predictions)")
         estimator = ReplayEstimator.from_capture(capture, delay_s=args.estimator_delay)
@@ -148,8 +151,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "video:A.mp4,B.mp4 | realsense:SERIAL0,SERIAL1 | synthetic[:SECONDS] (a simulated "
                         "two-camera capture, stand-in body, replayed); cameras in rig order")
     p.add_argument("--estimator", choices=ESTIMATORS, default=None,
-                   help="replay: the capture's recorded predictions; sam3d: SAM 3D Body on the images "
-                        "(default: replay for replay sources, else sam3d)")
+                   help="replay: the capture's recorded predictions; sam3d: SAM 3D Body on the images; "
+                        "synthetic: the simulator's SAM 3D Body-like predictions (with --source synthetic) "
+                        "(default: replay for replay and synthetic sources, else sam3d)")
     p.add_argument("--publish", default=DEFAULT_ENDPOINT, help=f"ZMQ endpoint to bind (default {DEFAULT_ENDPOINT})")
     p.add_argument("--protocol", choices=PROTOCOLS, default="mvfuse",
                    help="mvfuse (docs/stream_schema.md) or sonic-v2 (GR00T-WholeBodyControl SONIC, topic 'pose')")

@@ -85,6 +85,9 @@ class Sam3dBodyEstimator:
 
     The cameras of a set run one after the other on one model: the model holds the
     GPU, and its per-image cost dominates any batching gain at two views.
+
+    Fast SAM 3D Body returns the same per-person dicts: wrap its call in ``predict``
+    (``Sam3dBodyEstimator(lambda image, K: fast_model(image, K), intrinsics)``).
     """
 
     def __init__(self, predict: Callable[[np.ndarray, np.ndarray], Sequence[Mapping[str, Any]]],
