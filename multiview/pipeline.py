@@ -35,7 +35,15 @@ import torch
 from calib.rig import Rig
 from fusion_model.fusion import FusionModel
 from fusion_model.rotations import matrix_to_axis_angle
-from multiview.association import DEFAULT_MAX_COST, Rays, Tracker, associate, rays_from_anchors
+from multiview.association import (
+    DEFAULT_MAX_COST,
+    DEFAULT_MONO_WEIGHT,
+    Rays,
+    Tracker,
+    associate,
+    ray_distance,
+    rays_from_anchors,
+)
 from multiview.bridge import TopologyBridge
 from multiview.predictions import View
 
@@ -188,7 +196,13 @@ class FusionPipeline:
         self.body = fusion_model.body
         self.bridge = bridge
         indices = fusion_model.indices.cpu().numpy()
-        self._sub_bridge = bridge.subset(indices)
+        sub = bridge.subset(indices)
+        self.source_ids = np.unique(sub.index)
+        """Source vertices the network reads (through the bridge): a reader may give only these."""
+        self._sub_bridge = sub
+        self._compact_bridge = TopologyBridge(np.searchsorted(self.source_ids, sub.index), sub.weights,
+                                              len(self.source_ids), name=f"{bridge.name}[compact]")
+        self._compact_identity = self._compact_bridge.is_identity  # body-topology input: a plain copy
         self._anchor_regressor = fusion_model.regressor[list(ANCHOR_JOINTS)].double().cpu().numpy()  # [K, n]
         self.max_cost, self.batch_size = float(max_cost), int(batch_size)
         self.tracker = tracker or Tracker()
@@ -287,7 +301,8 @@ class FusionPipeline:
 
         Args:
             camera: rig index.
-            points_cam: ``[F, D, Ns, 3]`` metres, camera frame, source topology.
+            points_cam: ``[F, D, Ns, 3]`` metres, camera frame, source topology: all
+                ``num_source_vertices`` or only :attr:`source_ids` (cheaper to read).
             valid: ``[F, D]`` bool.
 
         Returns:
@@ -295,14 +310,18 @@ class FusionPipeline:
             holding NaN or inf are dropped and counted in :attr:`report`.
         """
         p, v = points_cam, np.array(valid, dtype=bool)
-        if p.shape[:2] != v.shape or (p.size and p.shape[2] != self.num_source_vertices):
+        sizes = (self.num_source_vertices, len(self.source_ids))
+        if p.shape[:2] != v.shape or p.ndim != 4 or p.shape[2] not in sizes:
             raise ValueError(f"camera '{self.rig[camera].name}': points {list(p.shape)} and valid {list(v.shape)} "
-                             f"do not match [F, D, {self.num_source_vertices}, 3] / [F, D]")
+                             f"do not match [F, D, {self.num_source_vertices} (or {sizes[1]}), 3] / [F, D]")
+        bridge = self._sub_bridge if p.shape[2] == sizes[0] else self._compact_bridge
         s = np.zeros(v.shape + (self._sub_bridge.num_target, 3), np.float32)
-        if v.any():
+        if v.any() and bridge is self._compact_bridge and self._compact_identity:
+            s[v] = p[v]
+        elif v.any():
             x = torch.from_numpy(np.ascontiguousarray(p[v], dtype=np.float32))
-            s[v] = self._sub_bridge(x).numpy()
-        bad = v & ~np.isfinite(s).all(axis=(-1, -2))
+            s[v] = bridge(x).numpy()
+        bad = v & ~np.isfinite(s.reshape(*v.shape, -1)).all(axis=-1)
         self.report.add(f"camera '{self.rig[camera].name}': detections with NaN/inf points (dropped)", int(bad.sum()))
         v &= ~bad
         s[~v] = 0.0
@@ -310,26 +329,60 @@ class FusionPipeline:
 
     def anchor_rays(self, camera: int, sub: np.ndarray, valid: np.ndarray) -> list[Rays]:
         """Per frame, the anchor :class:`Rays` of one camera's valid detections (``sub`` from :meth:`subsample`)."""
-        a = np.einsum("kn,fdnc->fdkc", self._anchor_regressor, sub)  # [F, D, K, 3] camera frame
+        F, D, n, _ = sub.shape
+        a = (self._anchor_regressor.astype(np.float32) @ sub.reshape(F * D, n, 3)).reshape(F, D, -1, 3)  # camera frame
         return [rays_from_anchors(self.rig, camera, a[f][valid[f]]) for f in range(sub.shape[0])]
 
+    def _anchors_world(self, camera: int, sub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``[F, n, 3]`` one detection per frame -> anchor ray directions ``[F, K, 3]`` and centroids ``[F, 3]``, world."""
+        cam = self.rig[camera]
+        a = self._anchor_regressor.astype(np.float32) @ sub  # [F, K, 3] camera frame
+        d = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-9)
+        return d @ cam.R, cam.to_world(a.mean(axis=1))
+
     def _associate(self, sub: list[np.ndarray], valid: list[np.ndarray], F: int) -> list[list[list[tuple[int, int]]]]:
-        """Per frame, the people as lists of ``(camera, detection)``."""
+        """Per frame, the people as lists of ``(camera, detection)``.
+
+        Frames where every camera has at most one detection (one person in view: the common
+        case) take a vectorised path with the same rule as :func:`associate`: each camera's
+        detection joins the person with the lowest mean cost to its members, if within
+        ``max_cost``.
+        """
         C = self.num_cameras
         counts = np.stack([v.sum(axis=1) for v in valid], axis=1) if C else np.zeros((F, 0), int)
-        many = np.flatnonzero(counts.sum(axis=1) > 1)
-        rays = [self.anchor_rays(c, sub[c][many], valid[c][many]) for c in range(C)]
-        out: list[list[list[tuple[int, int]]]] = []
-        k = 0
-        for f in range(F):
-            slots = [np.flatnonzero(valid[c][f]) for c in range(C)]
-            if counts[f].sum() <= 1:  # nobody, or one detection: nothing to match
-                out.append([[(c, int(slots[c][0]))] for c in range(C) if counts[f, c]])
-                continue
-            local = associate([rays[c][k] for c in range(C)], self.max_cost)
-            k += 1
-            # Indices among the frame's valid detections -> slot indices.
-            out.append([[(c, int(slots[c][d])) for c, d in g] for g in local])
+        out: list[list[list[tuple[int, int]]]] = [[] for _ in range(F)]
+        simple = np.flatnonzero((counts <= 1).all(axis=1)) if C else np.arange(F)
+        if simple.size:
+            first = [np.argmax(valid[c][simple], axis=1) for c in range(C)]  # the slot of the one detection
+            seen = np.stack([counts[simple, c] == 1 for c in range(C)], axis=1)  # [F', C]
+            if C > 1:
+                dirs, cents = zip(*(self._anchors_world(c, sub[c][simple, first[c]]) for c in range(C)))
+                d = np.stack(dirs, 1)  # [F', C, K, 3]
+                m = np.stack(cents, 1)  # [F', C, 3]
+                o = self.rig.centers  # [C, 3]
+                ray = ray_distance(o[None, :, None, None], d[:, :, None], o[None, None, :, None], d[:, None, :]).mean(-1)
+                cost = ray + DEFAULT_MONO_WEIGHT * np.linalg.norm(m[:, :, None] - m[:, None, :], axis=-1)
+            for k, f in enumerate(simple):
+                people: list[list[tuple[int, int]]] = []
+                for c in np.flatnonzero(seen[k]):
+                    best, best_cost = -1, self.max_cost
+                    for p, members in enumerate(people):
+                        mc = float(np.mean([cost[k, c, mcam] for mcam, _ in members]))
+                        if mc <= best_cost:
+                            best, best_cost = p, mc
+                    if best >= 0:
+                        people[best].append((int(c), int(first[c][k])))
+                    else:
+                        people.append([(int(c), int(first[c][k]))])
+                out[f] = people
+        many = np.setdiff1d(np.arange(F), simple)
+        if many.size:
+            rays = [self.anchor_rays(c, sub[c][many], valid[c][many]) for c in range(C)]
+            for k, f in enumerate(many):
+                local = associate([rays[c][k] for c in range(C)], self.max_cost)
+                slots = [np.flatnonzero(valid[c][f]) for c in range(C)]
+                # Indices among the frame's valid detections -> slot indices.
+                out[f] = [[(c, int(slots[c][d])) for c, d in g] for g in local]
         return out
 
     @staticmethod

@@ -189,13 +189,15 @@ class Reconstruction:
         mhr_mapping, mhr_mesh: MHR -> body bridge assets for MHR-topology captures.
         offsets: camera -> known clock offset (seconds, added to its timestamps); skips the
             estimation of ``sync="auto"``.
+        mmap: packed captures: memory-map (bounded memory, frames read as chunks need them);
+            ``False`` reads everything up front.
     """
 
     def __init__(self, capture_dir: str | Path, out: str | Path, *, rig: str | Path | None = None,
                  body: str | Path | None = None, model: str | Path = DEFAULT,
                  config: ReconstructConfig = ReconstructConfig(), work_dir: str | Path | None = None,
                  mhr_mapping: str | Path | None = None, mhr_mesh: str | Path | None = None,
-                 offsets: dict[str, float] | None = None, progress: bool = False) -> None:
+                 offsets: dict[str, float] | None = None, mmap: bool = True, progress: bool = False) -> None:
         self.args = dict(capture_dir=str(capture_dir), out=str(out), rig=None if rig is None else str(rig),
                          body=None if body is None else str(body), model=str(model), config=config,
                          work_dir=None if work_dir is None else str(work_dir),
@@ -206,7 +208,7 @@ class Reconstruction:
         self.work = Path(work_dir) if work_dir is not None else self.out.with_name(self.out.name + ".work")
         self.notes: list[str] = []  # problems whose line carries its own counts
         self.counts: Counter = Counter()  # problems counted here
-        self.capture = read_capture(capture_dir, load_rig=rig is None, progress=progress)
+        self.capture = read_capture(capture_dir, mmap=mmap, load_rig=rig is None, progress=progress)
         self.rig = self._rig(rig)
         self.models = load_models(self.capture, body=body, model=model, mhr_mapping=mhr_mapping, mhr_mesh=mhr_mesh)
         self.pipeline = FusionPipeline(self.rig, self.models.fusion, self.models.bridge,
@@ -333,16 +335,19 @@ class Reconstruction:
         return [i for i in range(self.num_chunks) if not self.chunk_path(i).exists()]
 
     def _read(self, camera: str, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Frames ``frames`` (-1: none) of a camera -> ``[n, P, N, 3]`` camera-frame points, ``[n, P]`` valid."""
+        """Frames ``frames`` (-1: none) of a camera -> camera-frame points ``[n, P, len(source_ids), 3]``
+        of the source vertices the pipeline reads, and ``[n, P]`` valid."""
         tr = self.capture.tracks[camera]
         frames = np.asarray(frames, dtype=np.int64)
         have = frames >= 0
-        P, N = tr.num_persons, tr.num_vertices
-        pts = np.zeros((len(frames), P, N, 3), np.float32)
+        ids = self.pipeline.source_ids  # only the vertices the network reads
+        P = tr.num_persons
+        pts = np.zeros((len(frames), P, len(ids), 3), np.float32)
         valid = np.zeros((len(frames), P), bool)
         if have.any():
             rows = frames[have]
-            pts[have] = np.asarray(tr.vertices[rows], dtype=np.float32) + np.asarray(tr.cam_t[rows], np.float32)[:, :, None]
+            v = np.asarray(tr.vertices[rows])[:, :, ids].astype(np.float32)
+            pts[have] = v + np.asarray(tr.cam_t[rows], np.float32)[:, :, None]
             valid[have] = np.asarray(tr.valid[rows])
         return pts, valid
 
