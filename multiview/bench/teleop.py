@@ -71,6 +71,7 @@ def synchronous(capture, model: str, body: str | None, repeats: int = 3) -> dict
     pub = StreamPublisher(buf, "tcp://127.0.0.1:*", camera_names=tuple(names))
     t_loop = time.perf_counter()
     n_sets = 0
+    errors: dict[str, int] = {}
     try:
         for rep in range(repeats):
             matcher = FrameMatcher(names)
@@ -87,7 +88,13 @@ def synchronous(capture, model: str, body: str | None, repeats: int = 3) -> dict
                     sets += matcher.add(f)
                 t1 = time.perf_counter()
                 for fs in sets:
-                    people = fuse(views, fs.timestamp)
+                    try:
+                        people = fuse(views, fs.timestamp)
+                    except Exception as exc:  # noqa: BLE001 - counted, as the runtime does
+                        key = f"{type(exc).__name__}: {str(exc)[:80]}"
+                        errors[key] = errors.get(key, 0) + 1
+                        t0 = t1 = time.perf_counter()
+                        continue
                     t2 = time.perf_counter()
                     people = filt(tuple(people), fs.timestamp)
                     t3 = time.perf_counter()
@@ -104,6 +111,7 @@ def synchronous(capture, model: str, body: str | None, repeats: int = 3) -> dict
     elapsed = time.perf_counter() - t_loop
     out: dict[str, object] = {f"{k}_ms": _pcts(v) for k, v in stages.items()}
     out["frame_sets"] = n_sets
+    out["fuse_errors"] = errors
     out["unpaced_frame_sets_per_s"] = round(n_sets / elapsed, 1)
     return out
 
@@ -204,6 +212,8 @@ def _table(r: dict) -> str:
     for k in ("sync", "fuse", "filter", "publish", "added"):
         v = s[f"{k}_ms"]
         lines.append(f"  {k:28} {v['p50']:8.3f}  {v['p99']:8.3f}  {v['max']:8.3f}")
+    if s["fuse_errors"]:
+        lines.append(f"  fusion errors (frame sets skipped): {s['fuse_errors']}")
     lines.append(f"  unpaced throughput: {s['unpaced_frame_sets_per_s']} frame sets/s; "
                  f"added p99 {'<=' if r['meets_target'] else '>'} {r['target_added_p99_ms']} ms target")
     a = lv["added_ms"]
