@@ -141,16 +141,16 @@ def test_filter_lag_is_bounded():
 
 
 class FaultyEstimator(ReplayEstimator):
-    """Raises for t in [1.8, 2.1), NaN for the left camera in [2.4, 2.7), nobody from 3.3 s on."""
+    """Raises for t in [2.8, 3.1), NaN for the left camera in [3.4, 3.7), nobody from 4.3 s on."""
 
     def estimate(self, frames: Sequence[Frame | None]):
         t = min(f.timestamp for f in frames if f is not None)
-        if 1.8 <= t < 2.1:
+        if 2.8 <= t < 3.1:
             raise RuntimeError("CUDA out of memory (injected)")
         out = super().estimate(frames)
-        if t >= 3.3:
+        if t >= 4.3:
             return [None if v is None else [] for v in out]
-        if 2.4 <= t < 2.7 and frames[0] is not None:
+        if 3.4 <= t < 3.7 and frames[0] is not None:
             v = out[0][0]
             out[0] = [View(np.full_like(v.vertices, np.nan), v.cam_t, v.keypoints_3d, v.keypoints_2d, v.bbox)]
         return out
@@ -158,32 +158,30 @@ class FaultyEstimator(ReplayEstimator):
 
 @pytest.mark.slow
 def test_faults_give_flags_and_never_nan():
-    faults = {"right": ReplayFaults(stalls=((0.5, 1.0),)),  # right camera gone 0.5 s .. 1.5 s
-              "left": ReplayFaults(timestamp_jumps=((2.9, 0.2),))}  # left clock jumps +200 ms
-    sources, lookups = replay_setup(4.0, faults)
+    faults = {"right": ReplayFaults(stalls=((0.5, 2.0),)),  # right camera gone for 2 s, 0.5 s .. 2.5 s
+              "left": ReplayFaults(timestamp_jumps=((3.9, 0.2),))}  # left clock jumps +200 ms
+    sources, lookups = replay_setup(5.0, faults)
     cfg = RuntimeConfig(stale_after_s=0.15, hold_s=0.5, stall_s=0.2)
-    rt, got = run_runtime(sources, FaultyEstimator(lookups), 4.3, cfg)
+    rt, got = run_runtime(sources, FaultyEstimator(lookups), 5.3, cfg)
     assert got and not any(r.has_nan() for r in got)
-    t0 = got[0].recv_time
     # Messages by phase of the recording (received time ~ capture time + start offset).
     start = sources[0].start_at + (time.time() - time.monotonic())
 
     def phase(a: float, b: float) -> list:
         return [r.message for r in got if a <= r.recv_time - start < b]
 
-    assert all(m.people and m.single_view for m in phase(0.85, 1.45))  # one camera left: single-view
-    assert all(m.people and not m.single_view for m in phase(0.25, 0.45) + phase(1.75, 1.85))
-    raised = phase(2.0, 2.1)  # estimator raising for 300 ms: the last pose is held, stale
+    assert all(m.people and m.single_view for m in phase(0.85, 2.45))  # one camera left: single-view
+    assert all(m.people and not m.single_view for m in phase(0.25, 0.45) + phase(2.75, 2.85))
+    raised = phase(3.0, 3.1)  # estimator raising for 300 ms: the last pose is held, stale
     assert raised and all(m.people and m.stale for m in raised)
-    assert all(m.people and m.single_view for m in phase(2.55, 2.7))  # NaN views dropped: right only
-    after_jump = phase(3.0, 3.25)
+    assert all(m.people and m.single_view for m in phase(3.55, 3.7))  # NaN views dropped: right only
+    after_jump = phase(4.0, 4.25)
     assert after_jump and all(m.people and not m.single_view and not m.stale for m in after_jump)
-    assert all(not m.people for m in phase(3.9, 4.0))  # nobody seen for > hold_s: no person
-    assert any(m.people and m.stale for m in phase(3.5, 3.8))
+    assert any(m.people and m.stale for m in phase(4.5, 4.8))  # nobody seen: held, stale ...
+    assert all(not m.people for m in phase(4.9, 5.0))  # ... then, after hold_s, no person
     f = rt.stats.faults.counts
-    assert f["camera_stalled:right"] >= 1 and f["estimator_error"] >= 5  # (both also "stall" at the end)
+    assert f["camera_stalled:right"] == 1 and f["estimator_error"] >= 5
     assert f["nan_prediction:left"] >= 5 and f["timestamp_jump:left"] == 1
-    assert t0 < got[-1].recv_time
 
 
 def _rss_mb() -> float:

@@ -23,7 +23,6 @@ at the end of a file or recording.
 from __future__ import annotations
 
 import math
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -289,7 +288,6 @@ class ReplaySource:
         step = float(np.median(np.diff(self.timestamps)))
         self._length = float(self.timestamps[-1] - self.timestamps[0]) + step
         self._opened = False
-        self._lock = threading.Lock()
 
     def _replay_time(self, k: int) -> float:
         n = len(self.timestamps)
