@@ -22,7 +22,7 @@ blend matrices (and a joints-only path that never touches the vertices).
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -136,47 +136,53 @@ instead of streaming a [B, 12, V] tensor (340 MB for 1024 SMPL bodies) through m
 
 def _skin(
     transforms: torch.Tensor,
-    v_posed_t: torch.Tensor,
+    points_t: Callable[[int, int], torch.Tensor],
     weights_t: torch.Tensor,
     offset: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Skin ``v_posed_t [B, 3, V]`` with ``[B, J, 3, 4]`` transforms and ``weights_t [J, V]``: ``[B, V, 3]``.
+    """Skin the rest-posed points of ``B`` bodies with their ``[B, J, 3, 4]`` transforms: ``[B, V, 3]``.
 
-    Both point inputs are *coordinates first* (``[3, V]``, the transpose of
-    SMPL's ``[V, 3]``) so that every elementwise step runs over contiguous
-    vertices. Blends each transform's difference from the identity and adds
-    it to the point: ``v + sum_j w_j (A_j - [I|0]) v``, equal to
-    ``sum_j w_j A_j v`` for rows of weights summing to 1 (SMPL's) and exactly
-    ``v`` at rest, even where float rounding leaves a row's sum a hair off 1.
-    ``offset [B, 3, 1]`` (the translation) is added to the result.
+    ``points_t(start, stop)`` returns bodies ``start:stop``'s points before
+    skinning, ``[stop - start, 3, V]``, and ``weights_t`` is ``[J, V]``: both
+    *coordinates first* (the transpose of SMPL's ``[V, 3]``) so that every
+    elementwise step runs over contiguous vertices; taking the points per
+    chunk lets the caller build them chunk by chunk in cache. Blends each
+    transform's difference from the identity and adds it to the point:
+    ``v + sum_j w_j (A_j - [I|0]) v``, equal to ``sum_j w_j A_j v`` for rows of
+    weights summing to 1 (SMPL's) and exactly ``v`` at rest, even where float
+    rounding leaves a row's sum a hair off 1. ``offset [B, 3, 1]`` (the
+    translation) is added to the result.
     """
     B, J = transforms.shape[:2]
     V = weights_t.shape[1]
     identity_3x4 = _constants(transforms.dtype, transforms.device)[2]
     deviation = (transforms - identity_3x4).reshape(B, J, 12).transpose(1, 2)  # [B, 12, J]
-    tracked = torch.is_grad_enabled() and any(
-        t is not None and t.requires_grad for t in (transforms, v_posed_t, weights_t, offset)
-    )
-    out = None if tracked else torch.empty(B, V, 3, dtype=transforms.dtype, device=transforms.device)
+    out = None
     chunks = []
-    step = max(1, _CHUNK_BYTES // (V * 12 * transforms.element_size()))
-    for s in range(0, B, step):
-        v = v_posed_t[s:s + step]
+    for s in range(0, B, _chunk_size(V, transforms)):
+        v = points_t(s, min(B, s + _chunk_size(V, transforms)))
         n = v.shape[0]
-        blended = torch.matmul(deviation[s:s + step].reshape(n * 12, J), weights_t).view(n, 3, 4, V)
+        blended = torch.matmul(deviation[s:s + n].reshape(n * 12, J), weights_t).view(n, 3, 4, V)
         res = torch.add(v, blended[:, :, 3])
         res.addcmul_(blended[:, :, 0], v[:, 0:1])
         res.addcmul_(blended[:, :, 1], v[:, 1:2])
         res.addcmul_(blended[:, :, 2], v[:, 2:3])
         if offset is not None:
-            res.add_(offset[s:s + step])
+            res.add_(offset[s:s + n])
+        if s == 0 and n < B and not (torch.is_grad_enabled() and res.requires_grad):
+            out = torch.empty(B, V, 3, dtype=res.dtype, device=res.device)
         if out is None:
             chunks.append(res.transpose(1, 2))
         else:
-            out[s:s + step].copy_(res.transpose(1, 2))
+            out[s:s + n].copy_(res.transpose(1, 2))
     if out is not None:
         return out
     return chunks[0].contiguous() if len(chunks) == 1 else torch.cat(chunks)
+
+
+def _chunk_size(num_vertices: int, like: torch.Tensor) -> int:
+    """Bodies per skinning chunk: about :data:`_CHUNK_BYTES` of blended transforms."""
+    return max(1, _CHUNK_BYTES // (num_vertices * 12 * like.element_size()))
 
 
 def _tree(parents: torch.Tensor | Sequence[int]) -> KinematicTree:
@@ -252,4 +258,5 @@ def lbs(
     transforms, joints = _rigid_transforms(
         rot_mats, eye_minus_rot, torch.cat([rest_joints, ones], dim=-1), _tree(parents)
     )
-    return _skin(transforms, v_shaped.expand(B, -1, -1).transpose(1, 2), weights.T), joints
+    v_shaped_t = v_shaped.expand(B, -1, -1).transpose(1, 2)
+    return _skin(transforms, lambda start, stop: v_shaped_t[start:stop], weights.T), joints

@@ -103,8 +103,15 @@ class BodyModel(nn.Module):
         # skips the exact zeros: same sums, a fraction of the memory traffic.
         self._pose_sparse = 0 < pose_rows.size and np.count_nonzero(pose_rows) <= _SPARSE_DENSITY * pose_rows.size
 
+        tiny = torch.finfo(dtype).tiny
+
         def buffer(name: str, value: np.ndarray, type_: torch.dtype = dtype) -> None:
-            self.register_buffer(name, torch.as_tensor(np.ascontiguousarray(value), dtype=type_), persistent=False)
+            tensor = torch.as_tensor(np.ascontiguousarray(value), dtype=type_)
+            if tensor.is_floating_point():
+                # Flush subnormals (|x| < 1.2e-38 in float32) to zero: they slow
+                # every product they enter several-fold and are 0 to any precision.
+                tensor = tensor.masked_fill(tensor.abs() < tiny, 0.0)
+            self.register_buffer(name, tensor, persistent=False)
 
         buffer("v_template", arrays.v_template)
         buffer("J_regressor", arrays.J_regressor)
@@ -112,10 +119,10 @@ class BodyModel(nn.Module):
         buffer("_weights_t", arrays.weights.T)  # [24, V]
         buffer("_pose_index", pose_index, torch.long)
         if self._pose_sparse:
-            csr = scipy.sparse.csr_matrix(pose_rows.T)  # [3V, pose rows]
             buffer("_blend", shape_rows)  # [S, 3V]
-            # CSR pieces as plain buffers: .to() casts them and deepcopy works,
-            # which a sparse buffer would not allow.
+            # CSR pieces of the [3V, rows] correctives as plain buffers: .to() casts
+            # them and deepcopy works, which a sparse buffer would not allow.
+            csr = scipy.sparse.csr_matrix(pose_rows.T)
             buffer("_pose_crow", csr.indptr, torch.long)
             buffer("_pose_col", csr.indices, torch.long)
             buffer("_pose_values", csr.data)
@@ -130,7 +137,7 @@ class BodyModel(nn.Module):
             self.to(device)
 
     def _pose_csr(self) -> torch.Tensor:
-        """The ``[3V, pose rows]`` sparse pose correctives (built per call from the plain buffers)."""
+        """The sparse ``[3V, pose rows]`` pose correctives (built per call from the plain buffers)."""
         size = (3 * self.num_vertices, self._pose_rows)
         return torch.sparse_csr_tensor(self._pose_crow, self._pose_col, self._pose_values, size, check_invariants=False)
 
@@ -276,21 +283,27 @@ class BodyModel(nn.Module):
             pose_feature = eye_minus_rot[:, 1:].reshape(n, NUM_POSE_BASIS)
             if rows < NUM_POSE_BASIS:
                 pose_feature = pose_feature.index_select(1, self._pose_index)
-        if rows and self._pose_sparse:
-            offsets = torch.mm(self._pose_csr(), pose_feature.T).T  # [n, 3V]
-            if betas_n is None:
-                v_posed_t = torch.add(self._v_template_t, offsets).view(n, 3, V)
-            else:
-                v_posed_t = torch.addmm(self._v_template_t, betas_n, self._blend).add_(offsets).view(n, 3, V)
-        elif rows:
+        if rows and not self._pose_sparse:
+            # Dense correctives: one GEMM for the whole batch reads the big blend matrix once.
             coeffs = pose_feature if betas_n is None else torch.cat([betas_n, pose_feature], dim=1)
             blend = self._blend[S:] if betas_n is None else self._blend
             v_posed_t = torch.addmm(self._v_template_t, coeffs, blend).view(n, 3, V)
-        elif betas_n is not None:
-            v_posed_t = torch.addmm(self._v_template_t, betas_n, self._blend[:S]).view(n, 3, V)
+
+            def points_t(start: int, stop: int) -> torch.Tensor:
+                return v_posed_t[start:stop]
         else:
-            v_posed_t = self._v_template_t.view(1, 3, V).expand(n, 3, V)
-        vertices = _skin(transforms, v_posed_t, self._weights_t, None if transl is None else transl.transpose(1, 2))
+            # Shape directions and sparse correctives are small: build each chunk's
+            # points where the skinning uses them, never the whole [B, 3, V].
+            def points_t(start: int, stop: int) -> torch.Tensor:
+                if betas_n is None:
+                    v = self._v_template_t.view(1, 3 * V)
+                else:
+                    v = torch.addmm(self._v_template_t, betas_n[start:stop], self._blend[:S])
+                if rows:
+                    v = v + torch.mm(self._pose_csr(), pose_feature[start:stop].T).T
+                return v.view(-1, 3, V).expand(stop - start, 3, V)
+
+        vertices = _skin(transforms, points_t, self._weights_t, None if transl is None else transl.transpose(1, 2))
         return BodyOutput(vertices=vertices.reshape(lead + (V, 3)), joints=joints)
 
     def joints(
