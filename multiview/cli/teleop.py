@@ -144,7 +144,8 @@ def _run(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     p = add_subcommand(
         sub, "teleop", "fuse live cameras and stream the bodies at a fixed rate over ZMQ",
-        "mvfuse teleop --source replay:demo_capture --estimator replay --publish tcp://127.0.0.1:5556 --duration 10 --stats")
+        "mvfuse teleop --source synthetic:20 --publish tcp://127.0.0.1:5556 --stats   "
+        "(then: mvfuse listen tcp://127.0.0.1:5556)")
     p.add_argument("--rig", help="rig file (any format `mvfuse rig formats` lists); default: the capture's rig")
     p.add_argument("--source", required=True,
                    help="replay:DIR (a capture, at its real pace) | camera:0,1 (device indices or RTSP URLs) | "
