@@ -92,6 +92,30 @@ def test_chumpy_pickle_loads_without_chumpy(tmp_path, arrays, protocol):
     assert model.fingerprint == BodyModel(arrays).fingerprint
 
 
+def test_python2_era_scipy_sparse_path_is_read(tmp_path, arrays, monkeypatch):
+    """Old SMPL files name ``scipy.sparse.csc.csc_matrix`` with its attributes as pickled state."""
+    legacy = types.ModuleType("scipy.sparse.csc")
+
+    class csc_matrix:  # what scipy < 1.8 pickled: the instance __dict__
+        def __init__(self, m):
+            m = scipy.sparse.csc_matrix(m)
+            self._shape, self.data, self.indices, self.indptr = m.shape, m.data, m.indices, m.indptr
+            self.maxprint = 50
+
+    csc_matrix.__module__ = "scipy.sparse.csc"
+    csc_matrix.__qualname__ = "csc_matrix"
+    legacy.csc_matrix = csc_matrix
+    data = _smpl_dict(arrays)
+    monkeypatch.setitem(sys.modules, "scipy.sparse.csc", legacy)
+    data["J_regressor"] = csc_matrix(arrays.J_regressor)
+    path = tmp_path / "legacy.pkl"
+    path.write_bytes(pickle.dumps(data, protocol=2))
+    monkeypatch.undo()
+    loaded = load_smpl_pickle(path)
+    assert scipy.sparse.issparse(loaded["J_regressor"])
+    np.testing.assert_array_equal(loaded["J_regressor"].toarray(), arrays.J_regressor)
+
+
 def _malicious(tmp_path, global_ref: bytes, name: str) -> Path:
     # Protocol-0 pickle: GLOBAL <module> <name>, then REDUCE with one string argument.
     marker = tmp_path / f"pwned_{name}"
