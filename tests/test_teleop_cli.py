@@ -37,11 +37,18 @@ def test_errors_are_clear(argv, msg, capsys):
 def test_synthetic_source_runs_and_reports_json(capsys, tmp_path):
     from test_teleop_pipeline import fusion_weights
 
+    from multiview.result import load_result
+
     code = main(["teleop", "--source", "synthetic:1.5", "--model", fusion_weights(), "--publish",
-                 "tcp://127.0.0.1:*", "--duration", "3", "--json", "--stats-out", str(tmp_path / "s.json")])
+                 "tcp://127.0.0.1:*", "--duration", "3", "--json", "--stats-out", str(tmp_path / "s.json"),
+                 "--record", str(tmp_path / "session.npz")])
     out = capsys.readouterr().out.strip().splitlines()
     assert code == 0
     summary = json.loads(out[-1])
     assert summary["counters"]["fused_frames"] >= 40 and summary["counters"]["published"] >= 90
     assert json.loads((tmp_path / "s.json").read_text())["counters"] == summary["counters"]
     assert (tmp_path / "s.png").exists()
+    rec = load_result(tmp_path / "session.npz")
+    assert rec.num_frames == summary["counters"]["fused_frames"] and rec.valid.any()
+    assert rec.camera_names == ("cam0", "cam1") and rec.body_model == "mvfuse-standin"
+    assert abs(rec.fps - 30.0) < 1.0

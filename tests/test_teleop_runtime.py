@@ -221,3 +221,18 @@ def test_camera_disconnect_and_reconnect():
     f, c = rt.stats.faults.counts, rt.stats.counters
     assert f["camera_disconnected:right"] == 1 and c["camera_opened:right"] >= 2
     assert not any(r.has_nan() for r in got)
+
+
+def test_recorder_keeps_the_fused_frames():
+    from multiview.teleop.recorder import SessionRecorder
+
+    sources, lookups = replay_setup(1.0)
+    rec = SessionRecorder(CAMS, "test-body")
+    pub = StreamPublisher(PoseBuffer(), "tcp://127.0.0.1:*", camera_names=CAMS)
+    rt = TeleopRuntime(sources, ReplayEstimator(lookups), test_fuse, pub, RuntimeConfig(filter=None), on_sample=rec)
+    rt.run(duration_s=1.4)
+    r = rec.result()
+    assert r.num_frames == rt.stats.counters["fused_frames"] >= 27 and r.num_people == 1 and r.valid.all()
+    np.testing.assert_allclose(r.transl[0], truth(r.timestamps), atol=1e-5)
+    np.testing.assert_allclose(r.view_weights[0], 0.5)
+    assert abs(r.fps - FPS) < 0.5 and r.body_model == "test-body"

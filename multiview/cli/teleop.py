@@ -23,6 +23,7 @@ class TeleopSetup:
     rig: object  # calib.Rig
     description: str
     workdir: object = None  # tempfile.TemporaryDirectory holding a simulated capture, kept alive with the runtime
+    recorder: object = None  # SessionRecorder with --record
 
 
 def _load_rig(path: str | None, fallback=None):  # noqa: ANN001, ANN202 - calib.Rig | None
@@ -110,10 +111,15 @@ def build_runtime(args: argparse.Namespace) -> TeleopSetup:
     config = RuntimeConfig(tolerance_s=args.tolerance, stale_after_s=args.stale_after, hold_s=args.hold, filter=filt)
     pub = StreamPublisher(PoseBuffer(args.stale_after, args.hold), args.publish, rate_hz=args.rate, lag_s=args.lag,
                           protocol=args.protocol, camera_names=tuple(rig.names), person=args.person)
-    runtime = TeleopRuntime(sources, estimator, pipeline_fuse(pipeline), pub, config)
+    recorder = None
+    if args.record is not None:
+        from multiview.teleop.recorder import SessionRecorder
+
+        recorder = SessionRecorder(tuple(rig.names), pipeline.body.kind, pipeline.body.fingerprint)
+    runtime = TeleopRuntime(sources, estimator, pipeline_fuse(pipeline), pub, config, on_sample=recorder)
     desc = (f"{len(sources)} cameras {rig.names} from {args.source}, estimator {estimator_name}, "
             f"{args.protocol} at {args.rate:g} Hz on {pub.endpoint} (lag {args.lag * 1e3:.0f} ms)")
-    return TeleopSetup(runtime, rig, desc, workdir)
+    return TeleopSetup(runtime, rig, desc, workdir, recorder)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -132,6 +138,10 @@ def _run(args: argparse.Namespace) -> int:
         out = Path(out)
         setup.runtime.stats.save(out, out.with_suffix(".png"))
         print(f"mvfuse teleop: stats saved to {out} and {out.with_suffix('.png')}", file=sys.stderr)
+    if setup.recorder is not None:
+        path = setup.recorder.save(args.record)
+        print(f"mvfuse teleop: recorded {len(setup.recorder)} fused frames to {path} (mvfuse view / export read it)",
+              file=sys.stderr)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -168,6 +178,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stats-out", default=None,
                    help="save stats at exit to this JSON (+ .png histogram); default teleop_stats.json with --stats")
     p.add_argument("--json", action="store_true", help="print the run's summary as one JSON object at exit")
+    p.add_argument("--record", default=None,
+                   help="write the fused, filtered frames to this result .npz at exit (mvfuse view / export read it)")
     g = p.add_argument_group("timing and faults")
     g.add_argument("--tolerance", type=float, default=0.012, help="max timestamp difference within a frame set, s")
     g.add_argument("--stale-after", type=float, default=0.15, help="mark held poses stale after this many s")

@@ -121,11 +121,14 @@ class TeleopRuntime:
         publisher: the fixed-rate publisher; its buffer receives the fused frames.
         config: timings and filter parameters.
         stats: where every stage records (shared with the publisher).
+        on_sample: called with every fused, filtered frame set (e.g. a
+            :class:`~multiview.teleop.recorder.SessionRecorder`), from the work thread.
     """
 
     def __init__(self, sources: Sequence[FrameSource], estimator: Estimator, fuse: FuseFn,
                  publisher: StreamPublisher, config: RuntimeConfig = RuntimeConfig(),
-                 stats: RuntimeStats | None = None) -> None:
+                 stats: RuntimeStats | None = None,
+                 on_sample: Callable[[FusedSample], None] | None = None) -> None:
         if not sources:
             raise ValueError("the runtime needs at least one camera source")
         self.sources = list(sources)
@@ -134,6 +137,7 @@ class TeleopRuntime:
             raise ValueError(f"camera names must be unique, got {list(self.cameras)}")
         self.estimator = estimator
         self.fuse = fuse
+        self.on_sample = on_sample
         self.publisher = publisher
         self.config = config
         self.stats = stats or publisher.stats
@@ -262,6 +266,8 @@ class TeleopRuntime:
             self.stats.incr("out_of_order_sets")
             return None
         self.stats.incr("fused_frames")
+        if self.on_sample is not None:
+            self.on_sample(sample)
         self.stats.record("estimate", (t1 - t0) * 1e3)
         self.stats.record("fuse", (t2 - t1) * 1e3)
         self.stats.record("filter", (t3 - t2) * 1e3)
