@@ -10,7 +10,8 @@ are counted as unmatched, timestamps out of order are sorted and counted.
 :func:`estimate_offsets` finds a constant clock offset per camera from the data: it
 shifts a camera's timestamps over a range of candidate offsets and keeps the one that
 makes the anchor rays of the people it sees most consistent with the reference camera's
-(the geometry of :mod:`multiview.association`), refined below a frame by a parabola.
+(the geometry of :mod:`multiview.association`), refined below a frame by a parabola fitted
+around the lowest cost.
 
 Offsets are seconds **added** to a camera's timestamps to put it on the reference clock:
 ``t_reference = t_camera + offset``.
@@ -154,9 +155,10 @@ class OffsetEstimate:
         frames_used: camera name -> frames that voted at the chosen offset.
         curves: camera name -> ``(offsets [S] s, median cost [S] m)`` over the searched offsets
             (``inf`` where too few frames overlapped).
-        distinct: camera name -> the minimum stands out: at most ``0.8`` times both the cost at
-            zero offset and the curve's median. A flat curve (people barely moving) does not
-            identify an offset, and its minimum is noise.
+        distinct: camera name -> the minimum is a clean valley: at most ``0.8`` times the
+            curve's median, convex, and at least ``FIT_STEPS`` steps inside the searched range.
+            A flat curve (people barely moving) or one falling towards an edge of the range
+            does not identify an offset.
     """
 
     offsets: dict[str, float]
@@ -165,6 +167,10 @@ class OffsetEstimate:
     frames_used: dict[str, int]
     curves: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     distinct: dict[str, bool] = field(default_factory=dict)
+
+
+FIT_STEPS = 4
+"""Steps on each side of the lowest cost that the parabola is fitted to."""
 
 
 def _nearest(sorted_times: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -200,7 +206,8 @@ def estimate_offsets(
         rays: camera name -> per frame, the :class:`Rays` of its detections (same length).
         reference: the camera whose clock is kept; default the first.
         max_offset_s: offsets searched in ``[-max_offset_s, max_offset_s]``, one reference
-            frame apart, then refined by a parabola through the best and its neighbours.
+            frame apart; the offset is the vertex of a parabola fitted to the costs within
+            ``FIT_STEPS`` steps of the lowest.
         max_frames: at most this many reference frames (evenly spread) vote, for speed.
         min_frames: an offset needs this many frames with people in both views, and at least
             half as many as the best-covered offset, to count (a shift that leaves few frames
@@ -233,11 +240,13 @@ def estimate_offsets(
         ts = t[order]
         curve = np.full(steps.size, np.inf)
         counts = np.zeros(steps.size, dtype=np.int64)
+        per_frame = np.full((steps.size, picks.size), np.inf)  # cost per step and reference frame
         for s, step in enumerate(steps):
             near, gap = _nearest(ts + step * period, t_ref[picks])
-            close = gap <= 0.5 * period
-            vals = [_frame_cost(rays[ref][i], rays[name][order[k]]) for i, k, ok in zip(picks, near, close) if ok]
-            vals = [v for v in vals if np.isfinite(v)]
+            for j, (i, k) in enumerate(zip(picks, near)):
+                if gap[j] <= 0.5 * period:
+                    per_frame[s, j] = _frame_cost(rays[ref][i], rays[name][order[k]])
+            vals = per_frame[s][np.isfinite(per_frame[s])]
             counts[s] = len(vals)
             if len(vals) >= min_frames:
                 curve[s] = float(np.median(vals))
@@ -247,15 +256,21 @@ def estimate_offsets(
             offsets[name], costs[name], used[name], distinct[name] = 0.0, float("inf"), 0, False
             continue
         b = int(np.argmin(curve))
-        frac = 0.0
-        if 0 < b < steps.size - 1 and np.isfinite(curve[b - 1]) and np.isfinite(curve[b + 1]):
-            denom = curve[b - 1] - 2 * curve[b] + curve[b + 1]
-            if denom > 0:
-                frac = float(np.clip(0.5 * (curve[b - 1] - curve[b + 1]) / denom, -0.5, 0.5))
-        offsets[name] = float((steps[b] + frac) * period)
+        # Vertex of a parabola fitted to the curve around its minimum: it averages the per-step
+        # noise that makes the single lowest step jump by a frame.
+        win = np.arange(max(b - FIT_STEPS, 0), min(b + FIT_STEPS + 1, steps.size))
+        win = win[np.isfinite(curve[win])]
+        vertex, convex = float(steps[b]), False
+        if win.size >= 3:
+            c2, c1, _ = np.polyfit(steps[win].astype(float), curve[win], 2)
+            convex = bool(c2 > 0)
+            if convex:
+                vertex = float(np.clip(-c1 / (2 * c2), steps[win].min(), steps[win].max()))
+        offsets[name] = vertex * period
         costs[name], used[name] = float(curve[b]), int(counts[b])
-        zero = curve[steps == 0][0] if np.any(steps == 0) else np.inf
-        finite = curve[np.isfinite(curve)]
-        distinct[name] = bool(curve[b] <= 0.8 * zero and curve[b] <= 0.8 * np.median(finite)) or (
-            steps[b] == 0 and curve[b] <= 0.8 * np.median(finite))
+        finite = np.flatnonzero(np.isfinite(curve))
+        # A clean valley: well below the curve's median, convex, and inside the searched range
+        # (a minimum at the edge of the range is a trend, not an offset).
+        interior = finite.min() + FIT_STEPS <= b <= finite.max() - FIT_STEPS
+        distinct[name] = bool(curve[b] <= 0.8 * np.median(curve[finite]) and convex and interior)
     return OffsetEstimate(offsets, ref, costs, used, curves, distinct)

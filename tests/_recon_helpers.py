@@ -35,3 +35,29 @@ def body_points(center: np.ndarray, k: int = 12, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     offs = rng.uniform([-0.2, -0.15, -0.9], [0.2, 0.15, 0.8], size=(k, 3))
     return center + offs
+
+
+def untrained_checkpoint(folder, body, num_points: int = 500):
+    """An untrained fusion checkpoint for ``body`` in ``folder`` (``model.*``): real network, real files.
+
+    Its rotations are the identity until trained, so tests using it check plumbing, geometry
+    (roots come from the calibrated rays, not the network), identities and files; accuracy of
+    the pose needs the shipped weights (:func:`shipped_weights`).
+    """
+    import torch
+
+    from fusion_model.checkpoint import save_checkpoint
+    from fusion_model.fusion import FusionModel
+    from fusion_model.network import FusionNet, NetworkConfig
+
+    torch.manual_seed(0)
+    idx = np.linspace(0, body.num_vertices - 1, num_points).astype(np.int64)
+    save_checkpoint(folder / "model", FusionModel(FusionNet(NetworkConfig(num_points=num_points)), body, idx))
+    return folder
+
+
+def shipped_weights() -> str | None:
+    """``"default"`` when the package ships fusion weights for the stand-in, else ``None``."""
+    from fusion_model.checkpoint import DEFAULT, WEIGHTS_DIR
+
+    return DEFAULT if (WEIGHTS_DIR / f"{DEFAULT}.safetensors").exists() else None

@@ -66,6 +66,6 @@ def test_estimate_offsets_finds_a_three_frame_lag() -> None:
     est = estimate_offsets(times, rays, max_offset_s=0.5)
     # camera 1's frame at t shows the scene of t - 0.1 s: 0.1 s must be subtracted from its clock
     assert est.offsets["cam1"] == pytest.approx(-3 / 30.0, abs=0.25 / 30)
-    assert est.offsets["cam0"] == 0.0 and est.frames_used["cam1"] >= 10
+    assert est.offsets["cam0"] == 0.0 and est.frames_used["cam1"] >= 10 and est.distinct["cam1"]
     m = match_frames(times, offsets=est.offsets)
     assert m.offsets[1] == pytest.approx(est.offsets["cam1"])
