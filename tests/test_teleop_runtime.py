@@ -236,3 +236,20 @@ def test_recorder_keeps_the_fused_frames():
     np.testing.assert_allclose(r.transl[0], truth(r.timestamps), atol=1e-5)
     np.testing.assert_allclose(r.view_weights[0], 0.5)
     assert abs(r.fps - FPS) < 0.5 and r.body_model == "test-body"
+
+
+def test_imu_gravity_checks_that_the_rig_is_level():
+    sources, lookups = replay_setup(0.5)
+    pub = StreamPublisher(PoseBuffer(), "tcp://127.0.0.1:*", camera_names=CAMS)
+    rt = TeleopRuntime(sources, ReplayEstimator(lookups), test_fuse, pub, cam_from_world=R_CAM)
+    try:
+        # Left camera looks horizontally: world down (-z) is +y in its frame.
+        level = Frame("left", 0, 0.0, 0.0, 0.0, gravity=np.array([0.0, 1.0, 0.0]))
+        assert rt.check_gravity(level) == pytest.approx(0.0, abs=1e-9)
+        tilt = np.radians(10.0)
+        tilted = Frame("right", 0, 0.0, 0.0, 0.0, gravity=np.array([0.0, np.cos(tilt), np.sin(tilt)]))
+        assert rt.check_gravity(tilted) == pytest.approx(10.0)
+        assert rt.check_gravity(tilted) is None  # once per camera
+        assert set(rt.stats.faults.counts) == {"gravity_tilt:right"}
+    finally:
+        pub.close()

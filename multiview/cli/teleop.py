@@ -116,7 +116,8 @@ def build_runtime(args: argparse.Namespace) -> TeleopSetup:
         from multiview.teleop.recorder import SessionRecorder
 
         recorder = SessionRecorder(tuple(rig.names), pipeline.body.kind, pipeline.body.fingerprint)
-    runtime = TeleopRuntime(sources, estimator, pipeline_fuse(pipeline), pub, config, on_sample=recorder)
+    runtime = TeleopRuntime(sources, estimator, pipeline_fuse(pipeline), pub, config, on_sample=recorder,
+                            cam_from_world={c.name: c.R for c in rig})
     desc = (f"{len(sources)} cameras {rig.names} from {args.source}, estimator {estimator_name}, "
             f"{args.protocol} at {args.rate:g} Hz on {pub.endpoint} (lag {args.lag * 1e3:.0f} ms)")
     return TeleopSetup(runtime, rig, desc, workdir, recorder)

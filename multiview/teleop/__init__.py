@@ -15,6 +15,7 @@ from multiview.teleop.fuse import pipeline_fuse as pipeline_fuse
 from multiview.teleop.matching import FrameMatcher as FrameMatcher
 from multiview.teleop.matching import FrameSet as FrameSet
 from multiview.teleop.publisher import PoseBuffer as PoseBuffer
+from multiview.teleop.recorder import SessionRecorder as SessionRecorder
 from multiview.teleop.publisher import StreamPublisher as StreamPublisher
 from multiview.teleop.runtime import RuntimeConfig as RuntimeConfig
 from multiview.teleop.runtime import TeleopRuntime as TeleopRuntime

@@ -123,12 +123,16 @@ class TeleopRuntime:
         stats: where every stage records (shared with the publisher).
         on_sample: called with every fused, filtered frame set (e.g. a
             :class:`~multiview.teleop.recorder.SessionRecorder`), from the work thread.
+        cam_from_world: per camera name its rotation ``R`` (``x_cam = R x_world + t``); with it,
+            frames that carry IMU gravity (RealSense) are checked against the world's -z once per
+            camera, and a tilt over ``level_tolerance_deg`` is reported (the rig is not level).
     """
 
     def __init__(self, sources: Sequence[FrameSource], estimator: Estimator, fuse: FuseFn,
                  publisher: StreamPublisher, config: RuntimeConfig = RuntimeConfig(),
                  stats: RuntimeStats | None = None,
-                 on_sample: Callable[[FusedSample], None] | None = None) -> None:
+                 on_sample: Callable[[FusedSample], None] | None = None,
+                 cam_from_world: dict[str, np.ndarray] | None = None, level_tolerance_deg: float = 5.0) -> None:
         if not sources:
             raise ValueError("the runtime needs at least one camera source")
         self.sources = list(sources)
@@ -138,6 +142,9 @@ class TeleopRuntime:
         self.estimator = estimator
         self.fuse = fuse
         self.on_sample = on_sample
+        self.cam_from_world = dict(cam_from_world or {})
+        self.level_tolerance_deg = level_tolerance_deg
+        self.gravity_tilt_deg: dict[str, float] = {}
         self.publisher = publisher
         self.config = config
         self.stats = stats or publisher.stats
@@ -198,6 +205,20 @@ class TeleopRuntime:
                 self.stats.incr("dropped_frames")
                 self._inbox.put_nowait(frame)
 
+    def check_gravity(self, frame: Frame) -> float | None:
+        """Angle (deg) between a frame's IMU gravity, in the world, and the world's -z; checked
+        once per camera (see ``cam_from_world``). ``None`` when it cannot be checked."""
+        R = self.cam_from_world.get(frame.camera)
+        if frame.gravity is None or R is None or frame.camera in self.gravity_tilt_deg:
+            return None
+        g_world = R.T @ np.asarray(frame.gravity, float)
+        angle = float(np.degrees(np.arccos(np.clip(-g_world[2] / np.linalg.norm(g_world), -1.0, 1.0))))
+        self.gravity_tilt_deg[frame.camera] = angle
+        if angle > self.level_tolerance_deg:
+            self.stats.faults.report(f"gravity_tilt:{frame.camera}", f"IMU gravity is {angle:.1f} deg off the rig "
+                                     "world's -z: the world frame is not level (calib.world_from_gravity fixes it)")
+        return angle
+
     # -- sync thread --------------------------------------------------------------
     def _emit(self, sets: list[FrameSet]) -> None:
         now = time.monotonic()
@@ -217,6 +238,8 @@ class TeleopRuntime:
                 self.matcher.mark_ended(frame.camera)
                 self._ended.add(frame.camera)
             elif frame is not None:
+                if frame.gravity is not None:
+                    self.check_gravity(frame)
                 self._emit(self.matcher.add(frame))
             self._emit(self.matcher.poll(time.monotonic()))
 
