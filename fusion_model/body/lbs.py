@@ -181,8 +181,8 @@ def _skin(
 
 
 def _chunk_size(num_vertices: int, like: torch.Tensor) -> int:
-    """Bodies per skinning chunk: about :data:`_CHUNK_BYTES` of blended transforms."""
-    return max(1, _CHUNK_BYTES // (num_vertices * 12 * like.element_size()))
+    """Bodies per skinning chunk: about :data:`_CHUNK_BYTES` of blended transforms per thread."""
+    return max(1, _CHUNK_BYTES * torch.get_num_threads() // (num_vertices * 12 * like.element_size()))
 
 
 def _tree(parents: torch.Tensor | Sequence[int]) -> KinematicTree:
