@@ -253,3 +253,25 @@ def test_imu_gravity_checks_that_the_rig_is_level():
         assert set(rt.stats.faults.counts) == {"gravity_tilt:right"}
     finally:
         pub.close()
+
+
+class FlakyDriver(ReplaySource):
+    """A replay camera whose driver throws an unexpected error once, 0.4 s in."""
+
+    def read(self, timeout_s: float):
+        if not getattr(self, "_thrown", False) and time.monotonic() - self.start_at > 0.4:
+            self._thrown = True
+            raise RuntimeError("USB transfer error (injected)")
+        return super().read(timeout_s)
+
+
+def test_driver_error_is_contained_and_the_camera_reopened():
+    ts = np.arange(int(1.2 * FPS)) / FPS
+    sources = [ReplaySource("left", ts), FlakyDriver("right", ts)]
+    _, lookups = replay_setup(1.2)
+    rt, got = run_runtime(sources, ReplayEstimator(lookups), 1.3, RuntimeConfig(reconnect_s=(0.05, 0.2)))
+    assert rt.stats.faults.counts.get("camera_error:right") == 1
+    assert rt.stats.counters["camera_opened:right"] == 2
+    start = sources[0].start_at + (time.time() - time.monotonic())
+    late = [r.message for r in got if 0.8 <= r.recv_time - start < 1.1]
+    assert late and all(m.people and not m.single_view for m in late)  # both cameras again

@@ -171,8 +171,8 @@ class TeleopRuntime:
                     src.open()
                     opened, backoff = True, lo
                     self.stats.incr(f"camera_opened:{src.name}")
-                except SourceDisconnected as exc:
-                    self.stats.faults.report(f"camera_unavailable:{src.name}", str(exc))
+                except Exception as exc:  # noqa: BLE001 - SourceDisconnected, or a driver's own error
+                    self.stats.faults.report(f"camera_unavailable:{src.name}", f"{type(exc).__name__}: {exc}")
                     self._stop.wait(backoff)
                     backoff = min(hi, backoff * 2)
                     continue
@@ -193,6 +193,15 @@ class TeleopRuntime:
                 except queue.Full:  # the sync stage is gone (stopping)
                     pass
                 return
+            except Exception as exc:  # noqa: BLE001 - a driver error is handled like a disconnect
+                self.stats.faults.report(f"camera_error:{src.name}", f"{type(exc).__name__}: {exc}")
+                opened = False
+                try:
+                    src.close()
+                except Exception:  # noqa: BLE001
+                    pass
+                self._stop.wait(backoff)
+                continue
             if frame is None:
                 continue
             try:
@@ -234,14 +243,17 @@ class TeleopRuntime:
                 frame = self._inbox.get(timeout=poll)
             except queue.Empty:
                 frame = None
-            if isinstance(frame, _End):
-                self.matcher.mark_ended(frame.camera)
-                self._ended.add(frame.camera)
-            elif frame is not None:
-                if frame.gravity is not None:
-                    self.check_gravity(frame)
-                self._emit(self.matcher.add(frame))
-            self._emit(self.matcher.poll(time.monotonic()))
+            try:
+                if isinstance(frame, _End):
+                    self.matcher.mark_ended(frame.camera)
+                    self._ended.add(frame.camera)
+                elif frame is not None:
+                    if frame.gravity is not None:
+                        self.check_gravity(frame)
+                    self._emit(self.matcher.add(frame))
+                self._emit(self.matcher.poll(time.monotonic()))
+            except Exception as exc:  # noqa: BLE001 - the stream must outlive any one bad frame
+                self.stats.faults.report("sync_error", f"{type(exc).__name__}: {exc}")
 
     # -- work thread ----------------------------------------------------------------
     def _valid_views(self, predictions: Sequence[Sequence[View] | None] | None) -> list[list[View]] | None:
@@ -305,7 +317,11 @@ class TeleopRuntime:
             self._busy.set()
             start = time.monotonic()
             self.stats.record("queue_wait", (start - emitted) * 1e3)
-            sample = self.process(fs)
+            try:
+                sample = self.process(fs)
+            except Exception as exc:  # noqa: BLE001 - e.g. a filter or buffer error: skip the set, keep running
+                self.stats.faults.report("work_error", f"{type(exc).__name__}: {exc}")
+                sample = None
             if sample is not None:
                 sync_ms = (emitted - fs.arrival) * 1e3
                 fuse_filter_ms = (time.monotonic() - start) * 1e3 - self._last("estimate")
