@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from fusion_model.body import BodyModel, forward_kinematics, lbs
+from fusion_model.body.lbs import KinematicTree
 from fusion_model.body.synthetic import random_body_arrays
 from fusion_model.rotations import axis_angle_to_matrix, matrix_to_rot6d
 from fusion_model.skeleton import PARENTS
@@ -117,23 +118,39 @@ def test_model_equals_smplx_body_model(arrays):
     np.testing.assert_array_equal(model.faces, ref.faces.astype(np.int64))
 
 
-def test_forward_kinematics_matches_sequential_chain(small):
-    """Level-by-level FK equals the plain 24-step chain written out here."""
+# SMPL's tree, and one whose levels are not in id order (exercises the reordering).
+@pytest.mark.parametrize("parents", [PARENTS, (-1, 2, 0, 1, 0, 4, 2, 4)])
+def test_forward_kinematics_matches_sequential_chain(parents):
+    """Level-by-level FK equals the plain parent-before-child chain written out here."""
+    J = len(parents)
     g = torch.Generator().manual_seed(5)
-    R = axis_angle_to_matrix(torch.randn(2, 24, 3, generator=g, dtype=torch.float64))
-    J = torch.randn(2, 24, 3, generator=g, dtype=torch.float64)
-    A, posed = forward_kinematics(R, J, PARENTS)
+    R = axis_angle_to_matrix(torch.randn(2, J, 3, generator=g, dtype=torch.float64))
+    rest = torch.randn(2, J, 3, generator=g, dtype=torch.float64)
+    A, posed = forward_kinematics(R, rest, parents)
     for b in range(2):
-        G = [None] * 24
-        for i, p in enumerate(PARENTS):
-            local = torch.eye(4, dtype=torch.float64)
-            local[:3, :3] = R[b, i]
-            local[:3, 3] = J[b, i] - (J[b, p] if p >= 0 else 0)
-            G[i] = local if p < 0 else G[p] @ local
-        for i in range(24):
-            torch.testing.assert_close(posed[b, i], G[i][:3, 3], rtol=0, atol=1e-12)
-            torch.testing.assert_close(A[b, i, :, :3], G[i][:3, :3], rtol=0, atol=1e-12)
-            torch.testing.assert_close(A[b, i, :, 3], G[i][:3, 3] - G[i][:3, :3] @ J[b, i], rtol=0, atol=1e-12)
+        G: dict[int, torch.Tensor] = {}
+
+        def world(i):
+            if i not in G:
+                p = parents[i]
+                local = torch.eye(4, dtype=torch.float64)
+                local[:3, :3] = R[b, i]
+                local[:3, 3] = rest[b, i] - (rest[b, p] if p >= 0 else 0)
+                G[i] = local if p < 0 else world(p) @ local
+            return G[i]
+
+        for i in range(J):
+            Gi = world(i)
+            torch.testing.assert_close(posed[b, i], Gi[:3, 3], rtol=0, atol=1e-12)
+            torch.testing.assert_close(A[b, i, :, :3], Gi[:3, :3], rtol=0, atol=1e-12)
+            torch.testing.assert_close(A[b, i, :, 3], Gi[:3, 3] - Gi[:3, :3] @ rest[b, i], rtol=0, atol=1e-12)
+
+
+def test_kinematic_tree_rejects_bad_parents():
+    with pytest.raises(ValueError, match="only root"):
+        KinematicTree.from_parents((-1, -1, 0))
+    with pytest.raises(ValueError, match="do not reach the root"):
+        KinematicTree.from_parents((-1, 2, 1))
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])

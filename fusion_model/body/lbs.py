@@ -29,9 +29,6 @@ import torch
 
 __all__ = ["KinematicTree", "forward_kinematics", "lbs"]
 
-Index = slice | torch.Tensor
-
-
 def _as_selector(ids: Sequence[int]) -> slice | tuple[int, ...]:
     """A slice when ``ids`` is a contiguous run (a view, no gather) or one repeated id (broadcasts)."""
     first = ids[0]

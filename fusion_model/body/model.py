@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Literal
-
-import warnings
 
 import numpy as np
 import scipy.sparse
@@ -52,7 +51,8 @@ class BodyModel(nn.Module):
         faces: ``[F, 3]`` int64 numpy array of vertex indices.
         num_vertices, num_betas: ``V`` and the number of shape directions ``S``.
         parents: the 24 parent ids (-1 for the root).
-        kind: ``"smpl"``, ``"mvfuse-standin"`` or ``"npz"``.
+        kind: ``"smpl"`` (a ``.pkl``), ``"mvfuse-standin"``, ``"npz"`` (or ``"random"``, see
+            :mod:`fusion_model.body.synthetic`).
         fingerprint: 16 hex digits identifying the arrays (see :func:`body_fingerprint`).
         source, description: where the model came from, and its stored description.
         v_template: buffer ``[V, 3]``, rest vertices, metres.
