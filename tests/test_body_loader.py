@@ -223,7 +223,8 @@ def test_npz_model_kind_and_num_betas(tmp_path, arrays):
     ("weights", np.zeros((300, 23)), r"'weights'.*\[300, 24\].*\[300, 23\]"),
     ("shapedirs", np.zeros((299, 3, 10)), r"'shapedirs'.*\[300, 3, S\].*\[299, 3, 10\]"),
     ("posedirs", np.zeros((300, 3, 200)), r"'posedirs'.*\[300, 3, 207\].*\[300, 3, 200\]"),
-    ("kintree_table", np.zeros((2, 23)), r"'kintree_table'.*\[2, 24\]"),
+    ("kintree_table", np.zeros((2, 55)), r"'kintree_table'.*24 joints.*55 joints \(SMPL-H, SMPL-X"),
+    ("kintree_table", np.zeros((3, 24)), r"'kintree_table'.*\[2, 24\]"),
     ("kintree_table", np.stack([np.r_[-1, np.zeros(23)], np.arange(24)]), r"'kintree_table'.*SMPL's kinematic tree"),
     ("weights", np.full((300, 24), np.nan), r"'weights'.*non-finite"),
 ])

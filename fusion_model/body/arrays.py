@@ -136,6 +136,10 @@ def body_arrays_from_dict(
     if "bs_type" in data and _text(data["bs_type"]) != "lrotmin":
         raise _fail(source, "bs_type", "'lrotmin' (pose correctives on R - I)", repr(_text(data["bs_type"])))
 
+    table_shape = np.shape(data["kintree_table"])
+    if len(table_shape) == 2 and table_shape[0] == 2 and table_shape[1] != NUM_JOINTS:
+        raise _fail(source, "kintree_table", f"SMPL's {NUM_JOINTS} joints",
+                    f"{table_shape[1]} joints (SMPL-H, SMPL-X and MANO files are not SMPL-format bodies)")
     v_template = _float_array(data["v_template"], source, "v_template", 2)
     V = v_template.shape[0]
     if v_template.shape != (V, 3) or V == 0:
