@@ -40,7 +40,7 @@ import torch
 from tqdm.auto import tqdm
 
 from calib.rig import Rig
-from fusion_model.body import BodyModel, load_body_model
+from fusion_model.body import BodyModel
 from fusion_model.checkpoint import DEFAULT, WEIGHTS_DIR, load_fusion_model
 from fusion_model.fusion import FusionModel
 from multiview.association import DEFAULT_MAX_COST, Rays, Tracker

@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from calib.rig import Rig
 from multiview.association import Rays, pair_costs
 
 
