@@ -140,10 +140,10 @@ class PoseBuffer:
                 continue
             if pid in by0 and pid in by1:
                 p = interpolate_person(by0[pid], by1[pid], a) if s0 is not s1 else by0[pid]
-            elif pid in by1 and a >= 0.5:
-                p = by1[pid]
             elif pid in by0:
                 p = by0[pid]
+            elif pid in by1:
+                p = by1[pid]
             else:
                 p = held  # not in the bracketing frames: hold the person's newest pose
             stale = now - arrival > self.stale_after_s or (pid not in by0 and pid not in by1)
