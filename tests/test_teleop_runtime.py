@@ -275,3 +275,18 @@ def test_driver_error_is_contained_and_the_camera_reopened():
     start = sources[0].start_at + (time.time() - time.monotonic())
     late = [r.message for r in got if 0.8 <= r.recv_time - start < 1.1]
     assert late and all(m.people and not m.single_view for m in late)  # both cameras again
+
+
+def test_ctrl_c_ends_the_run_cleanly():
+    sources, lookups = replay_setup(3.0)
+    pub = StreamPublisher(PoseBuffer(), "tcp://127.0.0.1:*", camera_names=CAMS)
+    rt = TeleopRuntime(sources, ReplayEstimator(lookups), test_fuse, pub)
+
+    def interrupt(stats):
+        raise KeyboardInterrupt
+
+    t0 = time.monotonic()
+    summary = rt.run(duration_s=5.0, on_second=interrupt)
+    assert summary["interrupted"] and time.monotonic() - t0 < 2.5
+    assert summary["counters"]["fused_frames"] > 20
+    assert not any(t.is_alive() for t in rt._threads)

@@ -147,8 +147,9 @@ def _run(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         c = summary["counters"]
-        print(f"mvfuse teleop: fused {c.get('fused_frames', 0)} frame sets, published {c.get('published', 0)} "
-              f"messages; faults {summary['faults'] or 'none'}", file=sys.stderr)
+        print(f"mvfuse teleop: {'interrupted; ' if summary['interrupted'] else ''}fused {c.get('fused_frames', 0)} "
+              f"frame sets, published {c.get('published', 0)} messages; faults {summary['faults'] or 'none'}",
+              file=sys.stderr)
     return 0
 
 

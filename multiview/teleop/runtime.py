@@ -369,8 +369,11 @@ class TeleopRuntime:
     def run(self, duration_s: float | None = None, on_second: Callable[[RuntimeStats], None] | None = None) -> dict:
         """Start, run for ``duration_s`` (None: until every source ends or Ctrl-C), stop; returns the summary.
 
-        ``on_second`` is called about once a second (``--stats`` prints a line there).
+        ``on_second`` is called about once a second (``--stats`` prints a line there). Ctrl-C
+        ends the run like the end of its duration (the summary then has ``"interrupted": True``),
+        so statistics and recordings of a live session are still written.
         """
+        interrupted = False
         self.start()
         t_end = None if duration_s is None else time.monotonic() + duration_s
         next_report = time.monotonic() + 1.0
@@ -384,9 +387,11 @@ class TeleopRuntime:
                 if on_second is not None and time.monotonic() >= next_report:
                     on_second(self.stats)
                     next_report += 1.0
+        except KeyboardInterrupt:
+            interrupted = True
         finally:
             self.stop()
         faults = self.stats.faults.summary_lines()
         if faults:
             log.warning("faults during the run: %s", "; ".join(faults))
-        return self.stats.summary()
+        return {**self.stats.summary(), "interrupted": interrupted}
