@@ -11,7 +11,7 @@ import torch
 
 from _recon_helpers import shipped_weights, untrained_checkpoint
 from fusion_model.body import load_body_model
-from multiview.export import read_amass
+from fusion_model.synth.amass import read_amass
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,8 @@ from scipy.spatial.transform import Rotation
 from fusion_model.body import BodyModel
 from fusion_model.body.synthetic import random_body_arrays
 from fusion_model.frames import WORLD_FROM_SMPL_NP
-from multiview.export import export_result, read_amass
+from fusion_model.synth.amass import read_amass
+from multiview.export import export_result
 from multiview.result import Result
 
 Y_FROM_WORLD = WORLD_FROM_SMPL_NP.T
@@ -53,12 +54,13 @@ def test_amass_reproduces_joints(tmp_path: Path, body: BodyModel, frame: str) ->
     assert [p.name for p in paths] == ["walk_person3.npz", "walk_person7_part0.npz", "walk_person7_part1.npz"]
     M = np.eye(3) if frame == "z-up" else Y_FROM_WORLD
     for path, (p, a, b) in zip(paths, [(0, 0, 15), (1, 0, 5), (1, 8, 15)]):
-        m = read_amass(path)
-        assert m.fps == 30.0 and m.frame == frame and m.gender == "neutral"
+        m = read_amass(path)  # the loader the synthetic training data uses for AMASS
+        assert m.fps == 30.0
         with np.load(path) as z:
             assert z["poses"].shape == (b - a, 156) and not np.any(z["poses"][:, 66:])
-        j = body.joints(torch.tensor(m.global_orient), torch.tensor(m.body_pose), torch.tensor(m.betas),
-                        torch.tensor(m.transl), rotation="axis_angle").numpy()
+            assert str(z["mvfuse_frame"]) == frame and str(z["gender"]) == "neutral"
+        t = lambda a: torch.tensor(a, dtype=torch.float64)  # noqa: E731  (the reader gives float32)
+        j = body.joints(t(m.global_orient), t(m.body_pose), t(m.betas), t(m.transl), rotation="axis_angle").numpy()
         np.testing.assert_allclose(j, res.joints[p, a:b] @ M.T, atol=2e-5)
 
 

@@ -11,8 +11,6 @@ from __future__ import annotations
 from pathlib import Path
 
 from fusion_model.body import BodyModel
-from multiview.export.amass import AmassMotion as AmassMotion
-from multiview.export.amass import read_amass as read_amass
 from multiview.export.amass import write_amass as write_amass
 from multiview.export.bvh import write_bvh as write_bvh
 from multiview.export.gltf import write_glb as write_glb

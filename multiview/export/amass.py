@@ -28,11 +28,14 @@ change together so that the body model reproduces the same joints in that frame.
 
 Shape. ``betas`` are the stand-in's or the user's SMPL coefficients, whichever body model the
 result was made with (``mvfuse_body_model``); they are not interchangeable.
+
+Reading back: :func:`fusion_model.synth.amass.read_amass`, the loader that also feeds AMASS
+poses to the synthetic training data, reads these files (it takes AMASS's z-up convention, so
+give it z-up files).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -42,34 +45,6 @@ from multiview.export._common import frame_from_world, person_betas, reframe_roo
 from multiview.result import Result
 
 LAYOUTS = {"smplh": 156, "smpl": 72}
-
-
-class AmassFileError(ValueError):
-    """An AMASS-style file that cannot be read; names the file and key."""
-
-
-@dataclass(frozen=True)
-class AmassMotion:
-    """One AMASS-style motion read back.
-
-    Attributes:
-        global_orient: ``[T, 3]`` axis-angle, frame ``frame``.
-        body_pose: ``[T, 21, 3]`` axis-angle, joints 1..21.
-        transl: ``[T, 3]`` metres.
-        betas: ``[S]``.
-        fps: frames per second.
-        gender: as stored.
-        frame: ``"z-up"`` (AMASS's and mvfuse's world) or ``"y-up"``; AMASS files without
-            ``mvfuse_frame`` are z-up.
-    """
-
-    global_orient: np.ndarray
-    body_pose: np.ndarray
-    transl: np.ndarray
-    betas: np.ndarray
-    fps: float
-    gender: str
-    frame: str
 
 
 def write_amass(result: Result, out: str | Path, body_model: BodyModel, *, frame: str = "z-up",
@@ -96,25 +71,3 @@ def write_amass(result: Result, out: str | Path, body_model: BodyModel, *, frame
         )
         paths.append(path)
     return paths
-
-
-def read_amass(path: str | Path) -> AmassMotion:
-    """Read an AMASS ``.npz`` (AMASS's own or written by :func:`write_amass`)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such AMASS file")
-    with np.load(path, allow_pickle=False) as z:
-        for key in ("poses", "trans", "betas"):
-            if key not in z:
-                raise AmassFileError(f"{path}: missing key '{key}'")
-        poses = np.asarray(z["poses"], np.float64)
-        if poses.ndim != 2 or poses.shape[1] < 66:
-            raise AmassFileError(f"{path}: key 'poses': expected [T, >= 66], got {list(poses.shape)}")
-        trans = np.asarray(z["trans"], np.float64)
-        if trans.shape != (poses.shape[0], 3):
-            raise AmassFileError(f"{path}: key 'trans': expected [{poses.shape[0]}, 3], got {list(trans.shape)}")
-        fps = float(z["mocap_framerate"]) if "mocap_framerate" in z else 0.0
-        gender = str(z["gender"]) if "gender" in z else "neutral"
-        frame = str(z["mvfuse_frame"]) if "mvfuse_frame" in z else "z-up"
-        return AmassMotion(poses[:, :3], poses[:, 3:66].reshape(-1, 21, 3), trans,
-                           np.asarray(z["betas"], np.float64).reshape(-1), fps, gender, frame)
