@@ -102,8 +102,11 @@ class Sam3dBodyEstimator:
 
         Uses ``sam_3d_body.load_sam_3d_body(checkpoint, device=..., mhr_path=...)`` and
         ``sam_3d_body.SAM3DBodyEstimator(sam_3d_body_model=..., model_cfg=...)`` without a
-        detector, segmentor or field-of-view model (the rig gives the intrinsics; the
-        whole image is searched with the estimator's default detector settings).
+        segmentor or field-of-view model: the rig gives the intrinsics (``cam_int``, a
+        ``[1, 3, 3]`` tensor) and frames are RGB, as ``process_one_image`` expects of arrays.
+        Without a human detector SAM 3D Body takes the whole image as the one person's box:
+        fine for one operator filling the view; for several people or a small person, build
+        the estimator with its ``human_detector`` and pass ``predict`` to the constructor.
         """
         try:
             sam = importlib.import_module("sam_3d_body")
