@@ -177,3 +177,24 @@ def test_timestamps_out_of_order(tmp_path: Path, body, weights: str) -> None:
 def replace_name(cam, name):
     return cam.__class__(name, cam.width, cam.height, cam.K, cam.dist, cam.R, cam.t, cam.model, cam.serial,
                          cam.gravity_cam)
+
+
+@pytest.mark.slow
+def test_cli_synth_then_reconstruct_many_recordings(tmp_path: Path, weights: str, capsys) -> None:
+    from multiview.cli import main
+
+    for seed in (1, 2):
+        assert main(["synth", "capture", "-o", str(tmp_path / f"rec{seed}"), "--frames", "20", "--seed", str(seed),
+                     "--layout", "packed", "--json"]) == 0
+    capsys.readouterr()
+    assert main(["reconstruct", str(tmp_path / "rec1"), "-o", str(tmp_path / "one.npz"), "--model", weights,
+                 "--json"]) == 0
+    one = json.loads(capsys.readouterr().out)
+    assert one["frames"] == 20 and one["people"] == 1 and one["cameras"] == ["cam0", "cam1"]
+    # Two recordings, one process each.
+    assert main(["reconstruct", str(tmp_path / "rec1"), str(tmp_path / "rec2"), "-o", str(tmp_path / "many"),
+                 "--model", weights, "--workers", "2", "--json"]) == 0
+    many = json.loads(capsys.readouterr().out)
+    assert [Path(s["result"]).name for s in many] == ["rec1.npz", "rec2.npz"]
+    first = load_result(tmp_path / "many" / "rec1.npz")
+    np.testing.assert_allclose(first.joints, load_result(tmp_path / "one.npz").joints, atol=1e-5)
