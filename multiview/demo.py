@@ -116,11 +116,11 @@ def print_report(report: DemoReport) -> None:
 
 
 def serve_view(report: DemoReport, port: int = 8080) -> None:
-    """Serve the Viser view of the demo's result until Ctrl-C."""
+    """Serve the Viser view of the demo's result (with the per-view inputs and the truth) until Ctrl-C."""
     from multiview.viewer import InspectionApp, serve
     from multiview.viewer.loading import content_from_paths
 
-    content = content_from_paths(report.result, rig=report.capture / "rig.toml")
+    content = content_from_paths(report.result, capture=report.capture)
     app = InspectionApp(content, port=port)
     report.viewer_url = app.url
     print(f"viewer at {app.url} (Ctrl-C to stop)")
