@@ -126,9 +126,11 @@ def _rigid_transforms(
     return transforms, posed_joints
 
 
-_CHUNK_BYTES = 4 << 20
-"""Skin this many bytes of blended transforms at a time, so big batches stay in cache
-instead of streaming a [B, 12, V] tensor (340 MB for 1024 SMPL bodies) through memory."""
+_CHUNK_BYTES = 16 << 20
+"""Skin this many bytes of blended transforms per thread at a time, so big batches stay
+in cache instead of streaming a [B, 12, V] tensor (340 MB for 1024 SMPL bodies) through
+memory; measured flat from 4 to 64 MB on one thread, and fewer chunks mean fewer
+parallel regions to synchronise on several."""
 
 
 def _skin(
