@@ -151,7 +151,8 @@ class FrameArrays:
 
     Attributes:
         points_cam: per rig camera, ``[F, D_c, N, 3]`` float32 metres, camera frame (OpenCV),
-            the source topology of the bridge (``pred_vertices + pred_cam_t``).
+            the source topology of the bridge (``pred_vertices + pred_cam_t``): all its
+            vertices, or only :attr:`FusionPipeline.source_ids` (what the network reads).
         valid: per rig camera, ``[F, D_c]`` bool, a detection is present in that slot.
     """
 
@@ -236,22 +237,27 @@ class FusionPipeline:
         return [rows.person(r, timestamp) for r in range(rows.num_rows)]
 
     def views_to_arrays(self, frames: Sequence[Sequence[Sequence[View]]]) -> FrameArrays:
-        """F frames of per-camera :class:`View` lists -> :class:`FrameArrays` (camera-frame points)."""
-        C = self.num_cameras
-        N = self.num_source_vertices
+        """F frames of per-camera :class:`View` lists -> :class:`FrameArrays` (camera-frame points).
+
+        Only the :attr:`source_ids` vertices are copied (what the network reads through the bridge).
+        """
+        C, N = self.num_cameras, self.num_source_vertices
+        for k, f in enumerate(frames):
+            if len(f) != C:
+                raise ValueError(f"frame {k}: expected detections for {C} cameras {self.rig.names}, got {len(f)}")
+        ids = self.source_ids
         pts, valid = [], []
         for c in range(C):
             D = max((len(f[c]) for f in frames), default=0)
-            p = np.zeros((len(frames), D, N, 3), np.float32)
+            p = np.zeros((len(frames), D, len(ids), 3), np.float32)
             v = np.zeros((len(frames), D), bool)
             for k, f in enumerate(frames):
-                if len(f) != C:
-                    raise ValueError(f"frame {k}: expected detections for {C} cameras {self.rig.names}, got {len(f)}")
                 for d, view in enumerate(f[c]):
                     if view.num_vertices != N:
                         raise ValueError(f"{view.source or 'view'}: {view.num_vertices} vertices, the bridge "
                                          f"'{self.bridge.name}' expects {N}")
-                    p[k, d], v[k, d] = view.vertices_cam, True
+                    p[k, d] = view.vertices[ids] + view.cam_t
+                    v[k, d] = True
             pts.append(p)
             valid.append(v)
         return FrameArrays(pts, valid)
