@@ -42,11 +42,14 @@ class Canonical:
         canon_from_world: ``[B, 3, 3]``: ``x_canon = canon_from_world @ (x_world - centroid)``.
             In camera mode it is the main (first available) camera's ``R_cam_from_world``.
         centroids: ``[B, V, 3]`` metres, world frame: each view's surface centroid.
+        view_dirs: ``[B, V, 3]`` unit viewing directions (camera centre -> surface centroid) in the
+            canonical frame, zero for masked views (or all zero when no cameras were given).
     """
 
     points: torch.Tensor
     canon_from_world: torch.Tensor
     centroids: torch.Tensor
+    view_dirs: torch.Tensor
 
 
 def yaw_rotation(angle: torch.Tensor) -> torch.Tensor:
@@ -76,6 +79,7 @@ def canonicalize(
     hip_regressor: torch.Tensor,
     frame: Frame = "world",
     cam_R: torch.Tensor | None = None,
+    cam_centres: torch.Tensor | None = None,
 ) -> Canonical:
     """World-frame view surfaces -> the network's canonical input.
 
@@ -86,6 +90,7 @@ def canonicalize(
         hip_regressor: ``[2, N]``: left-hip and right-hip rows of the subsample regressor.
         frame: ``"world"`` (calibrated, see module doc) or ``"camera"`` (uncalibrated).
         cam_R: ``[B, V, 3, 3]`` ``R_cam_from_world``; needed for ``frame="camera"`` only.
+        cam_centres: ``[B, V, 3]`` camera centres, world frame, for the viewing directions.
     """
     check_shape(points_world, ["B", "V", "N", 3], "points_world")
     check_shape(mask, ["B", "V"], "mask")
@@ -106,4 +111,13 @@ def canonicalize(
         canon_from_world = cam_R[torch.arange(cam_R.shape[0], device=cam_R.device), main]
         points = torch.einsum("bvij,bvnj->bvni", cam_R, centred)
     points = torch.where(mask[:, :, None, None], points, torch.zeros_like(points))
-    return Canonical(points=points, canon_from_world=canon_from_world, centroids=centroids)
+    if cam_centres is None:
+        dirs = torch.zeros_like(centroids)
+    else:
+        world_dirs = torch.nn.functional.normalize(centroids - cam_centres.to(centroids.dtype), dim=-1)
+        if frame == "world":
+            dirs = torch.einsum("bij,bvj->bvi", canon_from_world, world_dirs)
+        else:
+            dirs = torch.einsum("bvij,bvj->bvi", cam_R, world_dirs)
+        dirs = torch.where(mask[..., None], dirs, torch.zeros_like(dirs))
+    return Canonical(points=points, canon_from_world=canon_from_world, centroids=centroids, view_dirs=dirs)

@@ -3,6 +3,7 @@
 Every method gets the same inputs -- each view's predicted subsampled surface in the world frame,
 its 2D keypoints and the calibrated cameras -- and is scored against the true body:
 
+* ``single_view_raw``: the monocular predictions as they come (their own joints), for reference;
 * ``single_view``: each view alone through the single-view path (the network with one view;
   root = that view's own pelvis); mean over views, plus the oracle best view per frame;
 * ``naive``: the views' world-frame surfaces averaged, then decoded as one view;
@@ -97,6 +98,21 @@ def run_naive(model: FusionModel, batch: SynthBatch) -> Prediction:
     return _from_fused(model, fused, s)
 
 
+def _fit_loss(subset, p_go, p_bp, p_be, p_tr, rel, m, R, t, K, focal, kp2d, eye2, eye6, w_2d, w_pose, w_betas):
+    """Summed fitting loss over frames (see :func:`run_iterative`)."""
+    go, bp = rot6d_to_matrix(p_go), rot6d_to_matrix(p_bp)
+    rot = torch.cat([go[:, None], bp, eye2], 1)
+    sp, sj = subset(rot, p_be)
+    sp_rel, sj_w = sp - sj[:, :1], sj - sj[:, :1] + p_tr[:, None]
+    surf = ((sp_rel[:, None] - rel).pow(2).sum(-1).mean(-1) * m).sum(1) / m.sum(1)
+    cam = torch.einsum("fvij,fkj->fvki", R, sj_w) + t[:, :, None]
+    uv = torch.einsum("fvij,fvkj->fvki", K, cam)
+    uv = uv[..., :2] / uv[..., 2:].clamp_min(1e-3)
+    r2d = ((uv - kp2d).pow(2).sum(-1).mean(-1) / focal.pow(2) * m).sum(1) / m.sum(1)
+    prior = w_pose * (p_bp - eye6).pow(2).sum((-1, -2)) + w_betas * p_be.pow(2).sum(-1)
+    return (surf + w_2d * r2d + prior).sum()
+
+
 def run_iterative(model: FusionModel, batch: SynthBatch, steps: int = 300, lr: float = 0.03,
                   w_2d: float = 1.0, w_pose: float = 1e-3, w_betas: float = 1e-3) -> Prediction:
     """Multi-view fitting of body parameters to all views (batched over frames; see module doc).
@@ -120,7 +136,7 @@ def run_iterative(model: FusionModel, batch: SynthBatch, steps: int = 300, lr: f
     # Initialisation: upright, facing as the mean hip axis says, rest pose, root at the ray intersection.
     yaw = hip_yaw(pts, mask, model.regressor[1:3])
     go0 = yaw_rotation(yaw) @ world_from_smpl(dt)
-    root0 = intersect_rays(camera_centres(R, t), pel, mask)
+    root0 = intersect_rays(camera_centres(R, t), pel, mask, depth_prior=model.root_depth_prior)
     eye6 = matrix_to_rot6d(torch.eye(3, dtype=dt)).expand(F, 21, 6)
     p_go = matrix_to_rot6d(go0).clone().requires_grad_(True)
     p_bp = eye6.clone().requires_grad_(True)
@@ -130,17 +146,9 @@ def run_iterative(model: FusionModel, batch: SynthBatch, steps: int = 300, lr: f
     focal = K[:, :, 0, 0]
     eye2 = torch.eye(3, dtype=dt).expand(F, 2, 3, 3)
     for _ in range(steps):
-        go, bp = rot6d_to_matrix(p_go), rot6d_to_matrix(p_bp)
-        rot = torch.cat([go[:, None], bp, eye2], 1)
-        sp, sj = subset(rot, p_be)
-        sp_rel, sj_w = sp - sj[:, :1], sj - sj[:, :1] + p_tr[:, None]
-        surf = ((sp_rel[:, None] - rel).pow(2).sum(-1).mean(-1) * m).sum(1) / m.sum(1)
-        cam = torch.einsum("fvij,fkj->fvki", R, sj_w) + t[:, :, None]
-        uv = torch.einsum("fvij,fvkj->fvki", K, cam)
-        uv = uv[..., :2] / uv[..., 2:].clamp_min(1e-3)
-        r2d = ((uv - batch.keypoints_2d.to(dt)).pow(2).sum(-1).mean(-1) / focal.pow(2) * m).sum(1) / m.sum(1)
-        prior = w_pose * (p_bp - eye6).pow(2).sum((-1, -2)) + w_betas * p_be.pow(2).sum(-1)
-        loss = (surf + w_2d * r2d + prior).sum()
+        with torch.enable_grad():           # also when called under no_grad (benchmarks)
+            loss = _fit_loss(subset, p_go, p_bp, p_be, p_tr, rel, m, R, t, K, focal, batch.keypoints_2d.to(dt),
+                             eye2, eye6, w_2d, w_pose, w_betas)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -165,6 +173,28 @@ def score(pred: Prediction, batch: SynthBatch, model: FusionModel) -> dict[str, 
             "root_err_mm": 1000 * float(root_error(j[:, 0], tj[:, 0]).mean()),
             "orient_err_deg": float(orientation_error_deg(pred.global_orient.float(), batch.global_orient.float()).mean()),
             "ms_per_frame": 1000 * pred.seconds / F,
+        }
+
+
+def score_raw_views(batch: SynthBatch, model: FusionModel) -> dict[str, float]:
+    """The monocular predictions themselves (their own joints and surfaces), mean over views.
+
+    What a user has without any conversion or fusion: each view's predicted joints (SAM 3D
+    Body's ``pred_keypoints_3d``), its surface (here the subsample, for PVE) and orientation.
+    """
+    with torch.no_grad():
+        V = batch.points.shape[1]
+        tj = batch.joints[:, None].expand(-1, V, -1, -1)
+        vj = batch.view_joints
+        tp = batch.gt_points[:, None].expand_as(batch.points)
+        go = batch.global_orient[:, None].expand_as(batch.view_global_orient)
+        return {
+            "mpjpe_mm": 1000 * float(mpjpe(vj, tj).mean()),
+            "pa_mpjpe_mm": 1000 * float(pa_mpjpe(vj, tj).mean()),
+            "pve_mm": 1000 * float(pve(batch.points, tp, vj[..., 0, :], tj[..., 0, :]).mean()),
+            "root_err_mm": 1000 * float(root_error(vj[..., 0, :], tj[..., 0, :]).mean()),
+            "orient_err_deg": float(orientation_error_deg(batch.view_global_orient, go).mean()),
+            "ms_per_frame": 0.0,
         }
 
 
@@ -201,6 +231,7 @@ def evaluate(model: FusionModel, views: int = 2, frames: int = 256, seed: int = 
         fusion["weight_error_corr"] = float((w * e).sum() / (w.norm() * e.norm()).clamp_min(1e-12))
         fusion["better_view_weight_share"] = float((weights.argmax(1) == per_view.argmin(1)).float().mean())
     methods = {
+        "single_view_raw": score_raw_views(batch, model),
         "single_view": single,
         "naive": score(run_naive(model, batch), batch, model),
         "iterative": score(run_iterative(model, batch, steps=iterative_steps), batch, model),

@@ -50,8 +50,16 @@ class FusionModel(nn.Module):
         if idx.min() < 0 or idx.max() >= body.num_vertices:
             raise ValueError(f"indices: expected ids in [0, {body.num_vertices}), got [{idx.min()}, {idx.max()}]")
         self.register_buffer("indices", torch.as_tensor(idx), persistent=False)
-        reg = subsample_regressor(self.body_arrays, idx)
+        arrays = self.body_arrays
+        reg = subsample_regressor(arrays, idx)
         self.register_buffer("regressor", torch.as_tensor(reg, dtype=body.dtype), persistent=False)
+        # Rest pelvis as a linear function of the betas (the root does not move under rotation about
+        # itself): transl = root - (pelvis0 + pelvis_dirs @ betas), no forward kinematics needed.
+        J0 = np.asarray(arrays.J_regressor, dtype=np.float64)[0]
+        S = net.config.num_betas
+        self.register_buffer("pelvis0", torch.as_tensor(J0 @ arrays.v_template, dtype=body.dtype), persistent=False)
+        self.register_buffer("pelvis_dirs", torch.as_tensor(np.einsum("v,vks->ks", J0, arrays.shapedirs[:, :, :S]),
+                                                            dtype=body.dtype), persistent=False)
 
     @property
     def body_arrays(self) -> BodyArrays:
@@ -80,9 +88,14 @@ class FusionModel(nn.Module):
             f"{self.num_points} (the subsample), got {P}; bridge SAM 3D Body's MHR mesh to the body "
             "topology first (multiview.TopologyBridge)")
 
-    def canonical(self, points_world: torch.Tensor, mask: torch.Tensor, cam_R: torch.Tensor) -> Canonical:
+    def canonical(self, points_world: torch.Tensor, mask: torch.Tensor, cam_R: torch.Tensor,
+                  cam_t: torch.Tensor) -> Canonical:
         """The network input for ``[B, V, N, 3]`` world-frame subsampled surfaces."""
-        return canonicalize(points_world, mask, self.regressor[1:3], self.frame, cam_R)
+        return canonicalize(points_world, mask, self.regressor[1:3], self.frame, cam_R, camera_centres(cam_R, cam_t))
+
+    def rest_pelvis(self, betas: torch.Tensor) -> torch.Tensor:
+        """``[B, S]`` betas -> ``[B, 3]`` the pelvis joint of the rest pose (metres, body frame)."""
+        return self.pelvis0 + betas @ self.pelvis_dirs.T
 
     def pelvis(self, points_world: torch.Tensor) -> torch.Tensor:
         """``[..., N, 3]`` subsampled surfaces -> ``[..., 3]`` pelvis regressed from them."""
@@ -116,8 +129,8 @@ class FusionModel(nn.Module):
         cam_t = cam_t.to(pts.dtype).expand(B, V, 3)
         mask = torch.ones(B, V, dtype=torch.bool, device=pts.device) if mask is None else mask.bool()
         check_shape(mask, [B, V], "mask")
-        can = self.canonical(pts, mask, cam_R)
-        out = self.net(can.points, mask)
+        can = self.canonical(pts, mask, cam_R, cam_t)
+        out = self.net(can.points, mask, can.view_dirs)
         return self.assemble(out, can, pts, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
 
     def assemble(self, out: NetworkOutput, can: Canonical, pts: torch.Tensor, cam_R: torch.Tensor,
@@ -132,9 +145,7 @@ class FusionModel(nn.Module):
             body_pose = self.prior(body_pose)
         pelvis_views = self.pelvis(pts)                                   # [B, V, 3]
         root = intersect_rays(camera_centres(cam_R, cam_t), pelvis_views, mask, depth_prior=self.root_depth_prior)
-        eye = torch.eye(3, dtype=pts.dtype, device=pts.device).expand(pts.shape[0], 3, 3)
-        rest_pelvis = self.body.joints(eye, body_pose, betas)[:, 0]
-        transl = root - rest_pelvis
+        transl = root - self.rest_pelvis(betas)
         posed = self.body(go_world, body_pose, betas, transl, return_vertices=return_vertices)
         return FusedBody(go_world, body_pose, betas, transl, out.view_weights, posed.joints, posed.vertices)
 

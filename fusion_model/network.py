@@ -32,6 +32,9 @@ class NetworkConfig:
     feature: int = 256
     decoder_hidden: int = 512
     num_betas: int = 10
+    view_dims: int = 3
+    """Per-view inputs besides the points: the camera's viewing direction toward the body, in
+    the canonical frame (3), which tells the encoder which side of the body each view sees."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +56,25 @@ class NetworkOutput:
     view_logits: torch.Tensor
 
 
+class _Encoder(nn.Module):
+    """``in -> hidden -> feature`` MLP with a linear skip path: ``f = W2 gelu(h) + Ws h``, ``h = W1 x``.
+
+    The linear path makes the confidence-weighted sum of view features contain the code of the
+    confidence-weighted mean surface (so the fusion can always do what naive averaging does, with
+    learned weights); the nonlinear path carries what averaging cannot (which parts a view sees).
+    """
+
+    def __init__(self, n_in: int, hidden: int, feature: int) -> None:
+        super().__init__()
+        self.inp = nn.Linear(n_in, hidden)
+        self.out = nn.Linear(hidden, feature)
+        self.skip = nn.Linear(hidden, feature, bias=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.inp(x)
+        return self.out(torch.nn.functional.gelu(h)) + self.skip(h)
+
+
 class FusionNet(nn.Module):
     """Order-invariant fusion of 1..V views' canonical surfaces into body parameters."""
 
@@ -60,10 +82,7 @@ class FusionNet(nn.Module):
         super().__init__()
         self.config = config
         c = config
-        self.encoder = nn.Sequential(
-            nn.Linear(3 * c.num_points, c.hidden), nn.GELU(),
-            nn.Linear(c.hidden, c.feature), nn.GELU(),
-        )
+        self.encoder = _Encoder(3 * c.num_points + c.view_dims, c.hidden, c.feature)
         self.confidence = nn.Sequential(nn.Linear(c.feature, 64), nn.GELU(), nn.Linear(64, 1))
         self.num_out = 6 * (1 + NUM_BODY_JOINTS) + c.num_betas
         self.decoder = nn.Sequential(
@@ -78,18 +97,26 @@ class FusionNet(nn.Module):
         nn.init.zeros_(self.decoder[-1].weight)
         nn.init.zeros_(self.decoder[-1].bias)
 
-    def encode(self, points: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``[B, V, N, 3]`` canonical points -> features ``[B, V, F]`` and logits ``[B, V]``.
+    def encode(self, points: torch.Tensor, mask: torch.Tensor | None = None,
+               view_dirs: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``[B, V, N, 3]`` canonical points (+ ``[B, V, 3]`` viewing directions) -> features
+        ``[B, V, F]`` and logits ``[B, V]``.
 
-        With ``mask`` only the available views are encoded (others get zero features): the same
-        numbers for those views, less work when many slots are empty (training batches).
+        With ``mask`` only the available views are encoded (others get zero features): less work
+        when many slots are empty (training batches).
         """
         check_shape(points, ["B", "V", self.config.num_points, 3], "points")
+        x = points.flatten(2)
+        if self.config.view_dims:
+            if view_dirs is None:
+                view_dirs = points.new_zeros(points.shape[:2] + (self.config.view_dims,))
+            check_shape(view_dirs, [points.shape[0], points.shape[1], self.config.view_dims], "view_dirs")
+            x = torch.cat([x, view_dirs.to(x.dtype)], dim=-1)
         if mask is None:
-            feat = self.encoder(points.flatten(2))
+            feat = self.encoder(x)
         else:
             feat = points.new_zeros(points.shape[:2] + (self.config.feature,))
-            feat[mask] = self.encoder(points[mask].flatten(1))
+            feat[mask] = self.encoder(x[mask])
         return feat, self.confidence(feat)[..., 0]
 
     def decode(self, feature: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -111,20 +138,21 @@ class FusionNet(nn.Module):
         contrib = torch.where(mask[..., None], weights[..., None] * feat, torch.zeros_like(feat))
         return contrib.sum(1), weights, logits
 
-    def forward(self, points: torch.Tensor, mask: torch.Tensor) -> NetworkOutput:
-        """Fuse ``[B, V, N, 3]`` canonical view surfaces with availability ``mask [B, V]``."""
-        feat, logits = self.encode(points)
+    def forward(self, points: torch.Tensor, mask: torch.Tensor, view_dirs: torch.Tensor | None = None) -> NetworkOutput:
+        """Fuse ``[B, V, N, 3]`` canonical view surfaces with availability ``mask [B, V]``
+        (and the views' ``[B, V, 3]`` canonical viewing directions)."""
+        feat, logits = self.encode(points, view_dirs=view_dirs)
         pooled, weights, logits = self.pool(feat, logits, mask)
         go, bp, betas = self.decode(pooled)
         return NetworkOutput(go, bp, betas, weights, logits)
 
-    def forward_views(self, points: torch.Tensor) -> tuple[NetworkOutput, torch.Tensor]:
+    def forward_views(self, points: torch.Tensor, view_dirs: torch.Tensor | None = None) -> tuple[NetworkOutput, torch.Tensor]:
         """Each view decoded alone (the single-view path), plus the pooling inputs.
 
         Returns the per-view ``NetworkOutput`` (leading dims ``[B, V]``, weights 1) and the
         confidence logits ``[B, V]``.
         """
-        feat, logits = self.encode(points)
+        feat, logits = self.encode(points, view_dirs=view_dirs)
         go, bp, betas = self.decode(feat)
         ones = torch.ones_like(logits)
         return NetworkOutput(go, bp, betas, ones, logits), logits

@@ -48,6 +48,10 @@ def intersect_rays(
     check_shape(points, list(origins.shape), "points")
     check_shape(mask, list(origins.shape[:2]), "mask")
     w = mask.to(points.dtype) if weights is None else weights.to(points.dtype) * mask.to(points.dtype)
+    # Masked views may hold anything (NaN included): replace them by a harmless unit ray.
+    m3 = mask[..., None]
+    origins = torch.where(m3, origins, torch.zeros_like(origins))
+    points = torch.where(m3, points, origins + torch.tensor([0.0, 0.0, 1.0], dtype=points.dtype, device=points.device))
     ray = points - origins
     d = torch.nn.functional.normalize(ray, dim=-1)
     eye = torch.eye(3, dtype=points.dtype, device=points.device)
@@ -58,7 +62,11 @@ def intersect_rays(
     b = (w[..., None, None] * (proj @ origins[..., None] + lam[..., None, None] * along @ points[..., None])).sum(1)[..., 0]
     fallback = (w[..., None] * points).sum(1) / w.sum(1, keepdim=True).clamp_min(1e-12)
     # Two rays 1 degree apart give a smallest eigenvalue of about 1e-4 * w: well posed.
-    ok = (mask.sum(1) >= 2) & (torch.linalg.eigvalsh(A)[:, 0] > 1e-6 * w.sum(1)) if depth_prior <= 0 else mask.sum(1) >= 2
+    ok = mask.sum(1) >= 2
+    if depth_prior <= 0:
+        # Without the prior, (near-)parallel rays leave A singular: fall back to the mean point.
+        # (With it, A is positive definite whenever a view is available.)
+        ok = ok & (torch.linalg.eigvalsh(A)[:, 0] > 1e-6 * w.sum(1))
     A_safe = torch.where(ok[:, None, None], A, eye.expand_as(A))
     X = torch.linalg.solve(A_safe, b[..., None])[..., 0]
     return torch.where(ok[:, None], X, fallback)

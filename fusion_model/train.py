@@ -71,8 +71,8 @@ class TrainConfig:
     w_rot: float = 0.3
     w_betas: float = 0.02
     w_aux: float = 0.5
-    w_conf: float = 0.05
-    conf_temperature_m: float = 0.01
+    w_conf: float = 0.02
+    conf_temperature_m: float = 0.03
     prior_steps: int = 300
     threads: int = 0
     device: str = "auto"
@@ -122,6 +122,7 @@ class Pool:
         self.points = torch.zeros(size, C, N, 3, dtype=torch.float16)
         self.mask = torch.zeros(size, C, dtype=torch.bool)
         self.cam_R = torch.eye(3).repeat(size, C, 1, 1)
+        self.cam_C = torch.zeros(size, C, 3)
         self.go = torch.zeros(size, 3, 3)
         self.bp = torch.zeros(size, 21, 3, 3)
         self.betas = torch.zeros(size, S)
@@ -138,13 +139,15 @@ class Pool:
         self.points[sl] = (batch.points - batch.points.mean(2, keepdim=True)).half()
         self.mask[sl] = batch.mask
         self.cam_R[sl] = batch.R
+        # Camera centres relative to each view's centroid (the stored points are centred too).
+        self.cam_C[sl] = -torch.einsum("bcji,bcj->bci", batch.R, batch.t) - batch.points.mean(2)
         self.go[sl], self.bp[sl], self.betas[sl] = batch.global_orient, batch.body_pose, batch.betas
         pelvis = batch.joints[:, :1]
         self.gt_points[sl] = (batch.gt_points - pelvis).half()
         self.gt_joints[sl] = batch.joints - pelvis
 
     def get(self, idx: torch.Tensor) -> dict[str, torch.Tensor]:
-        return {"points": self.points[idx].float(), "mask": self.mask[idx], "cam_R": self.cam_R[idx], "go": self.go[idx],
+        return {"points": self.points[idx].float(), "mask": self.mask[idx], "cam_R": self.cam_R[idx], "cam_C": self.cam_C[idx], "go": self.go[idx],
                 "bp": self.bp[idx], "betas": self.betas[idx], "gt_points": self.gt_points[idx].float(),
                 "gt_joints": self.gt_joints[idx]}
 
@@ -184,19 +187,20 @@ def _rot_mats(go: torch.Tensor, bp: torch.Tensor) -> torch.Tensor:
     return torch.cat([go[..., None, :, :], bp, eye], dim=-3)
 
 
-def augment_views(mask: torch.Tensor, points: torch.Tensor, cam_R: torch.Tensor, dropout: float,
-                  gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def augment_views(mask: torch.Tensor, points: torch.Tensor, cam_R: torch.Tensor, cam_C: torch.Tensor, dropout: float,
+                  gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Random view order per sample, and random dropout of views (each sample keeps at least one)."""
     B, C = mask.shape
     perm = torch.argsort(torch.rand(B, C, generator=gen), dim=1)
     mask = torch.gather(mask, 1, perm)
     points = torch.gather(points, 1, perm[:, :, None, None].expand_as(points))
     cam_R = torch.gather(cam_R, 1, perm[:, :, None, None].expand_as(cam_R))
+    cam_C = torch.gather(cam_C, 1, perm[:, :, None].expand_as(cam_C))
     drop = torch.rand(B, C, generator=gen) < dropout
     keep = mask & ~drop
     first = torch.argmax(mask.int(), dim=1)               # the first available view survives
     keep[torch.arange(B), first] |= ~keep.any(1)
-    return keep, points, cam_R
+    return keep, points, cam_R, cam_C
 
 
 class _Step(nn.Module):
@@ -206,8 +210,8 @@ class _Step(nn.Module):
         super().__init__()
         self.net = net
 
-    def forward(self, points: torch.Tensor, mask: torch.Tensor):
-        feat, logits = self.net.encode(points, mask)
+    def forward(self, points: torch.Tensor, mask: torch.Tensor, view_dirs: torch.Tensor):
+        feat, logits = self.net.encode(points, mask, view_dirs)
         pooled, weights, logits = self.net.pool(feat, logits, mask)
         return self.net.decode(pooled), self.net.decode(feat), weights, logits
 
@@ -284,7 +288,7 @@ class Trainer:
             self.subset.to(self.device)
             n_val = max(1, min(cfg.val_size, len(self.pool) // 10))
             self.val = Pool(n_val, self.pool.points.shape[1], len(self.indices), self.net.config.num_betas, True)
-            for k in ("points", "mask", "cam_R", "go", "bp", "betas", "gt_points", "gt_joints"):
+            for k in ("points", "mask", "cam_R", "cam_C", "go", "bp", "betas", "gt_points", "gt_joints"):
                 getattr(self.val, k)[:] = getattr(self.pool, k)[-n_val:]
             self.train_size = len(self.pool) - n_val
             return
@@ -306,22 +310,22 @@ class Trainer:
 
     # ----------------------------------------------------------------- loss
 
-    def _canonical(self, mask: torch.Tensor, points: torch.Tensor, cam_R: torch.Tensor):
+    def _canonical(self, mask: torch.Tensor, points: torch.Tensor, cam_R: torch.Tensor, cam_C: torch.Tensor):
         if self.pool.precanonical:
             R = torch.eye(3, device=points.device).expand(points.shape[0], 3, 3)
-            return points * mask[:, :, None, None], R
-        can = canonicalize(points, mask, self.hip_reg, self.cfg.frame, cam_R)
-        return can.points, can.canon_from_world
+            return points * mask[:, :, None, None], R, torch.zeros_like(points[:, :, 0])
+        can = canonicalize(points, mask, self.hip_reg, self.cfg.frame, cam_R, cam_C)
+        return can.points, can.canon_from_world, can.view_dirs
 
     def losses(self, d: dict[str, torch.Tensor], train: bool = True) -> tuple[torch.Tensor, dict[str, float]]:
         cfg = self.cfg
         d = {k: v.to(self.device) for k, v in d.items()}
-        mask, points, cam_R = d["mask"], d["points"], d["cam_R"]
+        mask, points, cam_R, cam_C = d["mask"], d["points"], d["cam_R"], d["cam_C"]
         if train:
-            mask, points, cam_R = augment_views(mask.cpu(), points.cpu(), cam_R.cpu(), cfg.view_dropout, self.gen)
-            mask, points, cam_R = mask.to(self.device), points.to(self.device), cam_R.to(self.device)
-        pts, R = self._canonical(mask, points, cam_R)
-        (go, bp, be), (vgo, vbp, vbe), weights, logits = self.step_module(pts, mask)
+            mask, points, cam_R, cam_C = (x.to(self.device) for x in augment_views(
+                mask.cpu(), points.cpu(), cam_R.cpu(), cam_C.cpu(), cfg.view_dropout, self.gen))
+        pts, R, dirs = self._canonical(mask, points, cam_R, cam_C)
+        (go, bp, be), (vgo, vbp, vbe), weights, logits = self.step_module(pts, mask, dirs)
         go_t = R @ d["go"]
         gt_pts = torch.einsum("bij,bnj->bni", R, d["gt_points"][:, self.loss_sel])
         gt_j = torch.einsum("bij,bnj->bni", R, d["gt_joints"])
@@ -399,8 +403,19 @@ class Trainer:
         state = torch.load(path, map_location=self.device, weights_only=True)
         self.net.load_state_dict(state["net"])
         self.opt.load_state_dict(state["opt"])
-        self.sched.load_state_dict(state["sched"])
         self.step = int(state["step"])
+        if int(state["config"].get("steps", -1)) == self.cfg.steps:
+            self.sched.load_state_dict(state["sched"])
+        else:
+            # Resuming toward a different step count: the same OneCycle shape over the new total,
+            # continued from the saved step.
+            for g in self.opt.param_groups:
+                g["initial_lr"] = self.cfg.lr / 20
+                g["max_lr"] = self.cfg.lr
+                g["min_lr"] = g["initial_lr"] / 200
+            self.sched = torch.optim.lr_scheduler.OneCycleLR(
+                self.opt, max_lr=self.cfg.lr, total_steps=self.cfg.steps, pct_start=0.15, div_factor=20,
+                final_div_factor=200, last_epoch=self.step - 1)
         self.history = state["history"]
 
     # ------------------------------------------------------------------ loop
@@ -456,8 +471,8 @@ class Trainer:
             idx = torch.randint(0, self.train_size, (self.cfg.batch_size,), generator=self.gen)
             d = {k: v.to(self.device) for k, v in self.pool.get(idx).items()}
             with torch.no_grad():
-                pts, R = self._canonical(d["mask"], d["points"], d["cam_R"])
-                (go, bp, be), _, _, _ = _Step(self.net)(pts, d["mask"])
+                pts, R, dirs = self._canonical(d["mask"], d["points"], d["cam_R"], d["cam_C"])
+                (go, bp, be), _, _, _ = _Step(self.net)(pts, d["mask"], dirs)
             refined = prior(bp)
             gt_j = torch.einsum("bij,bnj->bni", R, d["gt_joints"])
             j = self.subset.joints(_rot_mats(go, refined), be)

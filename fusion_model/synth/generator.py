@@ -153,7 +153,10 @@ class SynthGenerator:
         transl[:, 2] = -pts0[..., 2].min(dim=1).values
         gt_points, joints = pts0 + transl[:, None], joints0 + transl[:, None]
 
-        C = len(cfg.view_probs) if num_views is None else (num_views if rig is None else rig.num_cameras)
+        if rig is not None:
+            C = rig.num_cameras
+        else:
+            C = len(cfg.view_probs) if num_views is None else num_views
         if num_views is None and rig is None:
             counts = rng.choice(np.arange(1, C + 1), size=B, p=np.asarray(cfg.view_probs) / sum(cfg.view_probs))
         else:

@@ -24,21 +24,22 @@ from fusion_model.skeleton import JOINT_NAMES, NUM_BODY_JOINTS
 _J = {name: i - 1 for i, name in enumerate(JOINT_NAMES) if 1 <= i <= NUM_BODY_JOINTS}
 """Joint name -> index into the 21 body joints (joint id - 1)."""
 
-# Per-joint Euler (XYZ, radians) limits for the ``random`` kind; a generous, human range.
+# Per-joint Euler (XYZ, radians) limits for the ``random`` kind: a generous human range, wide
+# enough to hold the real SMPL-X example poses in ../shared/mhr (checked in tests/test_synth_motions.py).
 _D = np.deg2rad
 JOINT_LIMITS = np.zeros((NUM_BODY_JOINTS, 3, 2))
 for _name, _lim in {
     "left_hip": ((-110, 30), (-40, 40), (-15, 45)), "right_hip": ((-110, 30), (-40, 40), (-45, 15)),
-    "spine1": ((-20, 45), (-25, 25), (-20, 20)), "left_knee": ((0, 140), (-5, 5), (-5, 5)),
-    "right_knee": ((0, 140), (-5, 5), (-5, 5)), "spine2": ((-15, 30), (-20, 20), (-15, 15)),
-    "left_ankle": ((-30, 40), (-15, 15), (-15, 15)), "right_ankle": ((-30, 40), (-15, 15), (-15, 15)),
-    "spine3": ((-15, 30), (-20, 20), (-15, 15)), "left_foot": ((-10, 10), (-5, 5), (-5, 5)),
-    "right_foot": ((-10, 10), (-5, 5), (-5, 5)), "neck": ((-30, 40), (-40, 40), (-25, 25)),
-    "left_collar": ((-10, 10), (-15, 15), (-10, 20)), "right_collar": ((-10, 10), (-15, 15), (-20, 10)),
+    "spine1": ((-20, 75), (-25, 25), (-20, 20)), "left_knee": ((0, 140), (-25, 25), (-25, 25)),
+    "right_knee": ((0, 140), (-25, 25), (-25, 25)), "spine2": ((-15, 30), (-20, 20), (-15, 15)),
+    "left_ankle": ((-35, 45), (-30, 30), (-30, 25)), "right_ankle": ((-35, 45), (-30, 30), (-25, 30)),
+    "spine3": ((-15, 30), (-20, 20), (-15, 15)), "left_foot": ((-40, 10), (-20, 20), (-30, 30)),
+    "right_foot": ((-40, 10), (-20, 20), (-30, 30)), "neck": ((-30, 40), (-40, 40), (-25, 25)),
+    "left_collar": ((-25, 20), (-55, 20), (-15, 25)), "right_collar": ((-25, 20), (-20, 55), (-25, 15)),
     "head": ((-25, 30), (-40, 40), (-20, 20)), "left_shoulder": ((-70, 70), (-90, 40), (-90, 60)),
-    "right_shoulder": ((-70, 70), (-40, 90), (-60, 90)), "left_elbow": ((-10, 10), (-140, 0), (-10, 10)),
-    "right_elbow": ((-10, 10), (0, 140), (-10, 10)), "left_wrist": ((-30, 30), (-20, 20), (-60, 60)),
-    "right_wrist": ((-30, 30), (-20, 20), (-60, 60)),
+    "right_shoulder": ((-70, 70), (-40, 90), (-60, 90)), "left_elbow": ((-90, 90), (-140, 0), (-30, 30)),
+    "right_elbow": ((-90, 90), (0, 140), (-30, 30)), "left_wrist": ((-80, 40), (-25, 25), (-60, 70)),
+    "right_wrist": ((-80, 40), (-25, 25), (-70, 60)),
 }.items():
     JOINT_LIMITS[_J[_name]] = _D(np.array(_lim, dtype=float))
 

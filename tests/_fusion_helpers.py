@@ -1,0 +1,52 @@
+"""Shared fixtures for the fusion/synth tests: the stand-in body, a subsample, an untrained model."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+import torch
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+
+
+@functools.cache
+def standin():
+    from fusion_model.body import BodyModel, load_body_arrays
+
+    arrays = load_body_arrays("standin")
+    return arrays, BodyModel(arrays)
+
+
+@functools.cache
+def indices(n: int = 300) -> np.ndarray:
+    from fusion_model.subsample import surface_subsample
+
+    arrays, _ = standin()
+    return surface_subsample(arrays.v_template, arrays.faces, arrays.weights, n=n)
+
+
+def untrained_model(n: int = 300, seed: int = 0, frame: str = "world"):
+    """A randomly initialised FusionModel (non-zero decoder so outputs depend on the input)."""
+    from fusion_model.fusion import FusionModel
+    from fusion_model.network import FusionNet, NetworkConfig
+
+    torch.manual_seed(seed)
+    net = FusionNet(NetworkConfig(num_points=n, hidden=64, feature=32, decoder_hidden=64))
+    with torch.no_grad():
+        net.decoder[-1].weight.normal_(0, 0.05)
+    arrays, body = standin()
+    return FusionModel(net, body, indices(n), frame, arrays=arrays).eval()
+
+
+def synth_batch(n_frames: int = 16, views: int = 2, seed: int = 0, n: int = 300, **error_overrides):
+    from dataclasses import replace
+
+    from fusion_model.synth.errors import DEFAULT_ERRORS
+    from fusion_model.synth.generator import SynthConfig, SynthGenerator
+
+    arrays, _ = standin()
+    errors = replace(DEFAULT_ERRORS, **error_overrides)
+    gen = SynthGenerator(arrays, indices(n), SynthConfig(errors=errors), seed=seed)
+    return gen.batch(n_frames, num_views=views)

@@ -1,0 +1,74 @@
+"""Checkpoints: bit-exact round trip; refusal of a checkpoint made for another body model."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+from _fusion_helpers import standin, synth_batch, untrained_model
+
+from fusion_model.body import BodyModel
+from fusion_model.checkpoint import BodyModelMismatchError, CheckpointError, load_fusion_model, save_checkpoint
+from fusion_model.prior import PosePrior
+
+
+def test_round_trip_gives_identical_outputs(tmp_path):
+    m = untrained_model()
+    m.prior = PosePrior(hidden=32)
+    with torch.no_grad():
+        m.prior.mlp[-1].weight.normal_(0, 0.01)
+    (tmp_path / "run").mkdir()
+    st, js = save_checkpoint(tmp_path / "run", m, {"note": "test"})
+    assert st.name == "model.safetensors" and js.name == "model.json" and st.parent.name == "run"
+    meta = json.loads(js.read_text())
+    assert meta["subsample_indices"] == [int(i) for i in m.indices]
+    assert meta["body"]["fingerprint"] == m.body.fingerprint
+    assert meta["training"]["note"] == "test"
+    loaded = load_fusion_model(tmp_path / "run")
+    b = synth_batch(4)
+    with torch.no_grad():
+        for refine in (False, True):
+            a = m.fuse_world(b.points, b.R, b.t, b.mask, refine=refine)
+            c = loaded.fuse_world(b.points, b.R, b.t, b.mask, refine=refine)
+            for x, y in zip((a.joints, a.betas, a.view_weights, a.body_pose), (c.joints, c.betas, c.view_weights, c.body_pose)):
+                assert torch.equal(x, y)
+    # The other spellings of the same checkpoint.
+    assert torch.equal(load_fusion_model(st).net.encoder[0].weight, loaded.net.encoder[0].weight)
+    assert torch.equal(load_fusion_model(js.with_suffix("")).net.encoder[0].weight, loaded.net.encoder[0].weight)
+
+
+def test_checkpoint_for_another_body_model_is_refused(tmp_path):
+    m = untrained_model()
+    save_checkpoint(tmp_path / "run", m)
+    arrays, _ = standin()
+    other = BodyModel(dataclasses.replace(arrays, v_template=arrays.v_template * 1.01))
+    assert other.fingerprint != m.body.fingerprint
+    with pytest.raises(BodyModelMismatchError, match=f"{m.body.fingerprint}.*{other.fingerprint}"):
+        load_fusion_model(tmp_path / "run", body=other)
+
+
+def test_malformed_checkpoints_name_the_file_and_key(tmp_path):
+    m = untrained_model()
+    st, js = save_checkpoint(tmp_path / "run", m)      # a NAME: run.safetensors + run.json
+    assert js.name == "run.json"
+    meta = json.loads(js.read_text())
+    del meta["subsample_indices"]
+    js.write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="run.json: missing key 'subsample_indices'"):
+        load_fusion_model(tmp_path / "run")
+    js.write_text("{")
+    with pytest.raises(CheckpointError, match="not valid JSON"):
+        load_fusion_model(tmp_path / "run")
+    with pytest.raises(FileNotFoundError, match="no such fusion checkpoint"):
+        load_fusion_model(tmp_path / "nowhere")
+
+
+def test_subsample_indices_must_fit_the_body():
+    from fusion_model.fusion import FusionModel
+
+    m = untrained_model()
+    bad = np.asarray(m.indices).copy()
+    bad[0] = m.body.num_vertices
+    with pytest.raises(ValueError, match="indices"):
+        FusionModel(m.net, m.body, bad, arrays=standin()[0])

@@ -1,0 +1,68 @@
+"""Masked-softmax pooling: order invariance, exact single-view equivalence, no leaks from masked views."""
+
+import torch
+from _fusion_helpers import synth_batch, untrained_model
+
+from fusion_model.network import FusionNet, NetworkConfig
+
+
+def _fields(f):
+    return [f.global_orient, f.body_pose, f.betas, f.transl, f.joints]
+
+
+def test_fusion_is_invariant_to_view_order():
+    m = untrained_model()
+    b = synth_batch(6, views=3)
+    with torch.no_grad():
+        a = m.fuse_world(b.points, b.R, b.t, b.mask)
+        perm = [2, 0, 1]
+        c = m.fuse_world(b.points[:, perm], b.R[:, perm], b.t[:, perm], b.mask[:, perm])
+    for x, y in zip(_fields(a), _fields(c)):
+        torch.testing.assert_close(x, y, atol=1e-5, rtol=0)
+    torch.testing.assert_close(a.view_weights[:, perm], c.view_weights)
+    torch.testing.assert_close(a.view_weights.sum(1), torch.ones(6))
+
+
+def test_one_view_masked_out_equals_the_single_view_path_exactly():
+    m = untrained_model()
+    b = synth_batch(6, views=2)
+    mask = torch.tensor([[True, False]] * 6)
+    pts = b.points.clone()
+    pts[:, 1] = float("nan")            # whatever a missing view holds must not reach the result
+    with torch.no_grad():
+        fused = m.fuse_world(pts, b.R, b.t, mask)
+        single = m.fuse_world(b.points[:, :1], b.R[:, :1], b.t[:, :1])
+    for x, y in zip(_fields(fused), _fields(single)):
+        assert torch.equal(x, y)
+    assert torch.equal(fused.view_weights, torch.tensor([[1.0, 0.0]] * 6))
+
+
+def test_weights_follow_the_confidence_logits():
+    torch.manual_seed(0)
+    net = FusionNet(NetworkConfig(num_points=10, hidden=16, feature=8, decoder_hidden=16))
+    feat = torch.randn(2, 3, 8)
+    logits = torch.tensor([[0.0, 1.0, 2.0], [5.0, 0.0, 0.0]])
+    mask = torch.tensor([[True, True, True], [False, True, True]])
+    pooled, w, _ = net.pool(feat, logits, mask)
+    want = torch.softmax(torch.tensor([0.0, 1.0, 2.0]), 0)
+    torch.testing.assert_close(w[0], want)
+    torch.testing.assert_close(w[1], torch.tensor([0.0, 0.5, 0.5]))
+    torch.testing.assert_close(pooled[0], (want[:, None] * feat[0]).sum(0))
+
+
+def test_a_row_without_views_is_an_error():
+    net = FusionNet(NetworkConfig(num_points=10, hidden=16, feature=8, decoder_hidden=16))
+    try:
+        net(torch.zeros(1, 2, 10, 3), torch.zeros(1, 2, dtype=torch.bool))
+    except ValueError as exc:
+        assert "at least one" in str(exc)
+    else:
+        raise AssertionError("no error for an empty view mask")
+
+
+def test_untrained_network_outputs_rotations_and_mean_shape():
+    net = FusionNet(NetworkConfig(num_points=10, hidden=16, feature=8, decoder_hidden=16))
+    out = net(torch.randn(3, 2, 10, 3), torch.ones(3, 2, dtype=torch.bool))
+    torch.testing.assert_close(out.global_orient, torch.eye(3).expand(3, 3, 3))
+    torch.testing.assert_close(out.body_pose @ out.body_pose.transpose(-1, -2), torch.eye(3).expand(3, 21, 3, 3))
+    assert torch.all(out.betas == 0)

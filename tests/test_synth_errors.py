@@ -1,0 +1,114 @@
+"""Synthetic multi-view data: error-model levels, rigs looking at the subject, exact subset posing."""
+
+import numpy as np
+import pytest
+import torch
+from _fusion_helpers import indices, standin, synth_batch
+
+from fusion_model.metrics import mpjpe, pa_mpjpe
+from fusion_model.synth.errors import DEFAULT_ERRORS, EMDB_LIKE_ERRORS, mirror_pose
+from fusion_model.synth.generator import SynthConfig, SynthGenerator
+from fusion_model.synth.rigs import look_at, random_rig, rig_arrays
+
+
+def _levels(errors, n=384):
+    arrays, _ = standin()
+    b = SynthGenerator(arrays, indices(), SynthConfig(errors=errors), seed=3).batch(n, num_views=2)
+    vj, gj = b.view_joints, b.joints[:, None].expand_as(b.view_joints)
+    m = b.mask
+    return 1000 * float(mpjpe(vj, gj)[m].mean()), 1000 * float(pa_mpjpe(vj, gj)[m].mean())
+
+
+@pytest.mark.slow
+def test_error_model_matches_sam3d_body_published_levels():
+    # SAM 3D Body: 3DPW MPJPE ~55-60 mm, PA-MPJPE ~30-34 mm; EMDB ~62-65 mm / ~37-38 mm.
+    m, pa = _levels(DEFAULT_ERRORS)
+    assert 53 <= m <= 62 and 29 <= pa <= 36, (m, pa)
+    m, pa = _levels(EMDB_LIKE_ERRORS)
+    assert 59 <= m <= 69 and 34 <= pa <= 40, (m, pa)
+
+
+def test_depth_errors_run_along_the_camera_ray():
+    b = synth_batch(64, views=2, pose_deg=0.0, rot_deg=(0.0, 0.0, 0.0), betas_std=0.0, surface_m=0.0,
+                    image_plane_m=0.0, swap_prob=0.0)
+    C = -torch.einsum("bcji,bcj->bci", b.R, b.t)
+    d_true = torch.nn.functional.normalize(b.joints[:, None, 0] - C, dim=-1)
+    d_pred = torch.nn.functional.normalize(b.view_joints[:, :, 0] - C, dim=-1)
+    torch.testing.assert_close(d_pred, d_true, atol=1e-5, rtol=0)
+    depth_err = (b.view_joints[:, :, 0] - C).norm(dim=-1) / (b.joints[:, None, 0] - C).norm(dim=-1) - 1
+    assert 0.03 < float(depth_err.std()) < 0.1
+
+
+def test_without_errors_views_are_the_true_body():
+    b = synth_batch(8, views=3, pose_deg=0.0, rot_deg=(0.0, 0.0, 0.0), betas_std=0.0, surface_m=0.0,
+                    image_plane_m=0.0, depth_rel=0.0, swap_prob=0.0, miss_prob=0.0)
+    torch.testing.assert_close(b.points, b.gt_points[:, None].expand_as(b.points), atol=1e-5, rtol=0)
+    # The 2D keypoints are the projections of the joints.
+    cam = torch.einsum("bcij,bkj->bcki", b.R, b.joints) + b.t[:, :, None]
+    uv = torch.einsum("bcij,bckj->bcki", b.K, cam)
+    torch.testing.assert_close(b.keypoints_2d, uv[..., :2] / uv[..., 2:], atol=1e-3, rtol=0)
+
+
+def test_subset_posing_equals_the_body_model():
+    _, body = standin()
+    b = synth_batch(8)
+    full = body(b.global_orient, b.body_pose, b.betas, b.transl)
+    torch.testing.assert_close(full.vertices[:, indices()], b.gt_points, atol=1e-5, rtol=0)
+    torch.testing.assert_close(full.joints, b.joints, atol=1e-5, rtol=0)
+    # Feet on the floor (placed by the subsample's lowest point: the full mesh may dip a few mm below).
+    low = full.vertices[..., 2].min(1).values
+    assert torch.all(low <= 1e-5) and torch.all(low > -0.01), low
+
+
+def test_random_rigs_look_at_the_subject():
+    rng = np.random.default_rng(0)
+    subject = np.array([0.3, -0.2, 0.9])
+    for n in (2, 3, 4):
+        rig = random_rig(rng, n, subject=subject)
+        cam = np.einsum("cij,j->ci", rig.R, subject) + rig.t
+        assert np.all(cam[:, 2] > 1.0)                               # in front, >= 1.5 m minus aim
+        uv = np.einsum("cij,cj->ci", rig.K, cam)
+        uv = uv[:, :2] / uv[:, 2:]
+        assert np.all((uv > 0) & (uv < rig.image_size)), uv          # inside the image
+        ang = np.degrees(np.arccos(np.clip(np.einsum("ci,ci->c", rig.R[:, 2], (subject - rig.centres) /
+                                                  np.linalg.norm(subject - rig.centres, axis=1)[:, None]), -1, 1)))
+        assert np.all(ang < 10)                                       # roughly at the subject
+        d = np.linalg.norm(rig.centres[:, :2] - subject[:2], axis=1)
+        assert np.all((d > 1.49) & (d < 6.01)) and np.all((rig.centres[:, 2] > 0.49) & (rig.centres[:, 2] < 2.51))
+        az = np.arctan2(*(rig.centres[:, :2] - subject[:2]).T[::-1])
+        sep = np.abs((az[:, None] - az[None] + np.pi) % (2 * np.pi) - np.pi) + np.eye(n) * 10
+        assert sep.min() >= np.radians(25) - 1e-9
+        rig_arrays(rig.K, rig.R, rig.t)                               # valid as a given rig
+
+
+def test_look_at_is_an_opencv_camera():
+    R = look_at(np.array([0.0, -3.0, 1.0]), np.array([0.0, 0.0, 1.0]))
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(R[2], [0, 1, 0], atol=1e-12)          # viewing direction
+    np.testing.assert_allclose(R[1], [0, 0, -1], atol=1e-12)         # image y down = world -z
+    assert np.linalg.det(R) > 0
+
+
+def test_given_rig_is_used_and_validated():
+    rng = np.random.default_rng(1)
+    rig = random_rig(rng, 3, subject=np.array([2.0, 1.0, 0.9]))
+    arrays, _ = standin()
+    b = SynthGenerator(arrays, indices(), seed=0).batch(4, rig=rig)
+    assert b.R.shape == (4, 3, 3, 3)
+    torch.testing.assert_close(b.R[0], torch.as_tensor(rig.R, dtype=torch.float32))
+    # the subject stands where the rig looks
+    assert float((b.joints[:, 0, :2] - torch.tensor([2.0, 1.0])).norm(dim=-1).max()) < 1.5
+    with pytest.raises(ValueError, match="rotation"):
+        rig_arrays(rig.K, rig.R * 2, rig.t)
+
+
+def test_mirror_pose_is_an_involution_and_swaps_legs():
+    torch.manual_seed(0)
+    from fusion_model.rotations import axis_angle_to_matrix
+
+    bp = axis_angle_to_matrix(torch.randn(5, 21, 3) * 0.5)
+    mm = mirror_pose(mirror_pose(bp))
+    torch.testing.assert_close(mm, bp)
+    M = torch.diag(torch.tensor([-1.0, 1, 1]))
+    torch.testing.assert_close(mirror_pose(bp)[:, 0], M @ bp[:, 1] @ M)     # left hip <- mirrored right hip
+    torch.testing.assert_close(mirror_pose(bp)[:, 2], bp[:, 2])             # spine untouched
