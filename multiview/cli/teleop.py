@@ -204,6 +204,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="replay estimator: seconds each call takes, to rehearse a real estimator's latency")
     g = p.add_argument_group("SAM 3D Body estimator")
     g.add_argument("--sam3d-checkpoint", default=None, help="SAM 3D Body checkpoint file")
-    g.add_argument("--sam3d-mhr", default=None, help="MHR assets folder SAM 3D Body needs")
+    g.add_argument("--sam3d-mhr", default=None, help="the MHR model file SAM 3D Body loads (its mhr_path, e.g. mhr_model.pt)")
     g.add_argument("--device", default=None, help="torch device for SAM 3D Body (default: cuda if available)")
     p.set_defaults(func=_run)
