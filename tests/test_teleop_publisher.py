@@ -134,3 +134,16 @@ def test_sonic_protocol_on_the_wire():
     idx = [int(f.sonic["frame_index"][0]) for f in frames]
     assert idx == list(range(idx[0], idx[0] + 5))
     assert frames[0].sonic["smpl_joints"].shape == (1, 24, 3) and frames[0].latency_ms is None
+
+
+def test_latest_drops_the_backlog():
+    buf = PoseBuffer()
+    buf.push(FusedSample(time.monotonic(), 0.0, time.time(), (_person(0.0, 0.0),)))
+    with StreamPublisher(buf, ENDPOINT, rate_hz=200, lag_s=0.0, camera_names=("a", "b")) as pub:
+        with StreamSubscriber(pub.endpoint) as sub:
+            time.sleep(0.2)
+            for _ in range(10):
+                pub.publish_once()
+            time.sleep(0.1)
+            got = sub.latest(1.0)
+            assert got is not None and got.message.seq == 9 and sub.recv(0.05) is None

@@ -88,6 +88,17 @@ class StreamSubscriber:
             raise sonic.SonicFormatError(f"expected one frame per SONIC message, got {len(frames)}")
         return Received(now, sonic=sonic.decode_sonic(frames[0])[1])
 
+    def latest(self, timeout_s: float | None = None) -> Received | None:
+        """The newest message, dropping older queued ones (what a control loop wants): waits up
+        to ``timeout_s`` for the first, then drains what is already there."""
+        got = self.recv(timeout_s)
+        while got is not None:
+            newer = self.recv(0.0)
+            if newer is None:
+                break
+            got = newer
+        return got
+
     def close(self) -> None:
         self._sock.close()
 
