@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from fusion_model.body import BodyModel, forward_kinematics, lbs
-from fusion_model.body.lbs import KinematicTree
+import fusion_model.body.lbs as lbs_module
+from fusion_model.body import BodyModel
+from fusion_model.body.lbs import KinematicTree, forward_kinematics, lbs
 from fusion_model.body.synthetic import random_body_arrays
 from fusion_model.rotations import axis_angle_to_matrix, matrix_to_rot6d
 from fusion_model.skeleton import PARENTS
@@ -289,3 +290,21 @@ def test_bad_inputs_name_the_argument(small):
         model(go.double(), bp.double(), rotation="axis_angle")
     with pytest.raises(ValueError, match="rotation"):
         model(go, bp, rotation="quat")
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_chunked_skinning_equals_one_chunk(monkeypatch, sparse):
+    arrays = random_body_arrays(num_vertices=400, num_faces=500, seed=13,
+                                pose_corrective_density=0.05 if sparse else 1.0)
+    model = BodyModel(arrays, dtype=torch.float64)
+    aa, betas, transl = _pose(5, torch.float64, seed=14)
+    whole = model(aa[:, 0], aa[:, 1:], betas, transl, rotation="axis_angle").vertices
+    monkeypatch.setattr(lbs_module, "_CHUNK_BYTES", 1)  # one body per chunk
+    with torch.no_grad():
+        chunked = model(aa[:, 0], aa[:, 1:], betas, transl, rotation="axis_angle").vertices
+    torch.testing.assert_close(chunked, whole, rtol=0, atol=1e-12)
+    pose = aa.clone().requires_grad_()
+    tracked = model(pose[:, 0], pose[:, 1:], betas, transl, rotation="axis_angle").vertices
+    torch.testing.assert_close(tracked.detach(), whole, rtol=0, atol=1e-12)
+    tracked.sum().backward()
+    assert pose.grad is not None and pose.grad.abs().sum() > 0
