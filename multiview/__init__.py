@@ -1,11 +1,42 @@
-"""What users run: reading SAM 3D Body outputs and captures, fusion pipeline, teleop, viewer, CLI."""
+"""What users run: reading SAM 3D Body outputs and captures, fusion pipeline, teleop, viewer, CLI.
 
-from multiview.bridge import TopologyBridge as TopologyBridge
-from multiview.predictions import PredictionError as PredictionError
-from multiview.predictions import View as View
-from multiview.predictions import load_prediction as load_prediction
-from multiview.capture import Capture as Capture
-from multiview.capture import read_capture as read_capture
-from multiview.capture import write_capture as write_capture
-from multiview.pipeline import FusedPerson as FusedPerson
-from multiview.pipeline import FusionPipeline as FusionPipeline
+The public names below are imported on first use, so that ``mvfuse --help`` and
+light commands do not pay for torch at start-up.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+_EXPORTS: dict[str, str] = {
+    "TopologyBridge": "multiview.bridge",
+    "PredictionError": "multiview.predictions",
+    "View": "multiview.predictions",
+    "load_prediction": "multiview.predictions",
+    "Capture": "multiview.capture",
+    "read_capture": "multiview.capture",
+    "write_capture": "multiview.capture",
+    "FusedPerson": "multiview.pipeline",
+    "FusionPipeline": "multiview.pipeline",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'multiview' has no attribute '{name}'")
+
+
+if TYPE_CHECKING:
+    from multiview.bridge import TopologyBridge as TopologyBridge
+    from multiview.capture import Capture as Capture
+    from multiview.capture import read_capture as read_capture
+    from multiview.capture import write_capture as write_capture
+    from multiview.pipeline import FusedPerson as FusedPerson
+    from multiview.pipeline import FusionPipeline as FusionPipeline
+    from multiview.predictions import PredictionError as PredictionError
+    from multiview.predictions import View as View
+    from multiview.predictions import load_prediction as load_prediction
