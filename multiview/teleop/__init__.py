@@ -3,6 +3,7 @@
 See docs/stream_schema.md for the message format and ``mvfuse teleop --help``.
 """
 
+from multiview.teleop.estimator import Estimator as Estimator
 from multiview.teleop.estimator import ReplayEstimator as ReplayEstimator
 from multiview.teleop.estimator import Sam3dBodyEstimator as Sam3dBodyEstimator
 from multiview.teleop.filters import BodyFilterParams as BodyFilterParams

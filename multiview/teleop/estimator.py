@@ -1,6 +1,6 @@
 """Estimators for the live runtime: one call per frame set, all cameras at once.
 
-An estimator (:class:`multiview.teleop.runtime.Estimator`) maps the frames of one set
+An :class:`Estimator` maps the frames of one set
 (one per camera in rig order, ``None`` where a camera had no frame) to per-camera lists
 of :class:`~multiview.predictions.View` (``None`` for a camera without a frame, ``[]``
 when it saw nobody).
@@ -16,7 +16,7 @@ from __future__ import annotations
 import importlib
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -25,6 +25,15 @@ from multiview.teleop.sources import Frame
 
 if TYPE_CHECKING:
     from multiview.capture import Capture
+
+class Estimator(Protocol):
+    """Per-camera body estimation for one frame set."""
+
+    def estimate(self, frames: Sequence[Frame | None]) -> Sequence[Sequence[View] | None]:
+        """One call per frame set, all cameras at once: per camera (rig order) the views it
+        found, ``[]`` for nobody, ``None`` where the camera had no frame. May raise: the
+        runtime then skips the set and counts an ``estimator_error``."""
+
 
 ViewLookup = Callable[[int], Sequence[View]]
 """``frame_index -> views`` of one camera."""

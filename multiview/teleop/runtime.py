@@ -25,11 +25,11 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 
 from multiview.predictions import View
+from multiview.teleop.estimator import Estimator
 from multiview.teleop.filters import BodyFilterParams, LiveFilter
 from multiview.teleop.fuse import FuseFn, person_is_finite
 from multiview.teleop.matching import FrameMatcher, FrameSet
@@ -38,14 +38,6 @@ from multiview.teleop.sources import EndOfStream, Frame, FrameSource, SourceDisc
 from multiview.teleop.stats import RuntimeStats
 
 log = logging.getLogger("mvfuse.teleop")
-
-
-class Estimator(Protocol):
-    """Per-camera body estimation for one frame set (see :mod:`multiview.teleop.estimator`)."""
-
-    def estimate(self, frames: Sequence[Frame | None]) -> Sequence[Sequence[View] | None]:
-        """One call per frame set, all cameras at once: per camera (rig order) the views it
-        found, ``[]`` for nobody, ``None`` where the camera had no frame."""
 
 
 @dataclass(frozen=True)
