@@ -147,3 +147,41 @@ def test_latest_drops_the_backlog():
             time.sleep(0.1)
             got = sub.latest(1.0)
             assert got is not None and got.message.seq == 9 and sub.recv(0.05) is None
+
+
+def _stream_with_delay(lag_s, delay_s=0.08, seconds=1.6):
+    """Fused frames at 30 fps reaching the buffer delay_s after capture; the messages sent."""
+    buf = PoseBuffer()
+    stop = threading.Event()
+    with StreamPublisher(buf, ENDPOINT, rate_hz=50, lag_s=lag_s, camera_names=("a", "b")) as pub:
+        def feed() -> None:
+            t0 = time.monotonic()
+            k = 0
+            while not stop.is_set():
+                t_cap = t0 + k / 30
+                wait = t_cap + delay_s - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                buf.push(FusedSample(t_cap, k / 30, time.time(), (_person(k / 30, 0.0),)))
+                k += 1
+
+        th = threading.Thread(target=feed, daemon=True)
+        th.start()
+        msgs = []
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            msgs.append(pub.publish_once())
+            time.sleep(0.02)
+        stop.set()
+        th.join()
+        return msgs, pub.lag_s
+
+
+def test_auto_lag_covers_the_pipeline_delay_so_ticks_interpolate():
+    msgs, lag = _stream_with_delay(None)
+    assert 0.09 < lag < 0.16  # 80 ms delay + one 33 ms period
+    ts = np.array([m.timestamp for m in msgs[-40:]])
+    assert np.mean(np.diff(ts) > 1e-9) > 0.9  # nearly every tick between two frames: time advances
+    held, _ = _stream_with_delay(0.03)  # a lag shorter than the delay: ticks hold the newest frame
+    ts = np.array([m.timestamp for m in held[-40:]])
+    assert np.mean(np.diff(ts) > 1e-9) < 0.8

@@ -117,8 +117,21 @@ def build_runtime(args: argparse.Namespace) -> TeleopSetup:
     runtime = TeleopRuntime(sources, estimator, pipeline_fuse(pipeline), pub, config, on_sample=recorder,
                             cam_from_world={c.name: c.R for c in rig})
     desc = (f"{len(sources)} cameras {rig.names} from {args.source}, estimator {estimator_name}, "
-            f"{args.protocol} at {args.rate:g} Hz on {pub.endpoint} (lag {args.lag * 1e3:.0f} ms)")
+            f"{args.protocol} at {args.rate:g} Hz on {pub.endpoint} "
+            f"(lag {'auto' if args.lag is None else f'{args.lag * 1e3:.0f} ms'})")
     return TeleopSetup(runtime, rig, desc, workdir, recorder)
+
+
+def _lag(text: str) -> float | None:
+    if text == "auto":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds or 'auto', got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"lag must be >= 0, got {value}")
+    return value
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -170,9 +183,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="mvfuse (docs/stream_schema.md) or sonic-v2 (GR00T-WholeBodyControl SONIC, topic 'pose')")
     p.add_argument("--person", type=int, default=None, help="sonic-v2: the person id to send (default: lowest id)")
     p.add_argument("--rate", type=float, default=50.0, help="publish rate in Hz, independent of the cameras (default 50)")
-    p.add_argument("--lag", type=float, default=0.05,
-                   help="seconds the stream trails capture, to interpolate between fused frames (default 0.05; "
-                        "raise it to the estimator's latency + one frame period)")
+    p.add_argument("--lag", type=_lag, default=None, metavar="SECONDS|auto",
+                   help="how far the stream trails capture, to interpolate between fused frames; default auto: "
+                        "the recent pipeline delay (90th percentile) plus one frame period, adapted slowly")
     p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C or the replay ends)")
     p.add_argument("--stats", action="store_true", help="print per-stage latency and counters every second")
     p.add_argument("--stats-out", default=None,

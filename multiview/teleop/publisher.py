@@ -3,9 +3,12 @@
 Cameras deliver fused frames at their rate (e.g. 30 fps, irregular under load); the
 robot wants a steady stream (default 50 Hz). The publisher keeps the last fused frames
 in a :class:`PoseBuffer` and, every tick, interpolates the pose at ``now - lag``
-(linear for positions, slerp for rotations). A lag of about one camera period lets
-almost every tick fall between two fused frames; a later tick holds the newest pose
-(never extrapolates).
+(linear for positions, slerp for rotations). Ticks should fall between two fused frames,
+so the lag must cover the pipeline's delay (capture to fused frame, mostly the estimator)
+plus one camera period; a later tick holds the newest pose (never extrapolates). With
+``lag_s=None`` (``--lag auto``, the default) the publisher sets it itself, like a jitter
+buffer: the 90th percentile of the recent delays plus the median period, approached
+slowly (5 ms per second at most) so the stream's clock never visibly jumps.
 
 Freshness, per person: no new fused frame for ``stale_after_s`` marks the held pose
 ``stale``; after ``hold_s`` the person is dropped (a message with no people means
@@ -81,6 +84,7 @@ class PoseBuffer:
         self.stale_after_s = stale_after_s
         self.hold_s = hold_s
         self._samples: deque[tuple[FusedSample, float]] = deque(maxlen=max_samples)  # (sample, arrival)
+        self._delays: deque[float] = deque(maxlen=128)  # arrival - t_host of recent samples, s
         self._last_seen: dict[int, tuple[PersonState, float, float]] = {}  # id -> (state, t_host, arrival)
         self._lock = threading.Lock()
 
@@ -92,6 +96,7 @@ class PoseBuffer:
             if self._samples and sample.t_host <= self._samples[-1][0].t_host:
                 return False
             self._samples.append((sample, arrival))
+            self._delays.append(arrival - sample.t_host)
             for p in sample.people:
                 self._last_seen[p.person_id] = (p, sample.t_host, arrival)
             return True
@@ -100,6 +105,18 @@ class PoseBuffer:
         with self._lock:
             self._samples.clear()
             self._last_seen.clear()
+            self._delays.clear()
+
+    def suggested_lag(self) -> float | None:
+        """Seconds of lag that keep ticks between fused frames: the 90th percentile of the recent
+        delays (host arrival minus host-mapped capture time) plus the median frame period;
+        ``None`` before two samples."""
+        with self._lock:
+            if len(self._samples) < 2:
+                return None
+            delays = np.array(self._delays)
+            times = np.array([s.t_host for s, _ in self._samples])
+        return float(np.percentile(delays, 90) + np.median(np.diff(times)))
 
     def query(self, t_host: float, now: float | None = None) -> tuple[float, float, tuple[PersonState, ...]] | None:
         """``(timestamp, source_time, people)`` at host time ``t_host``; ``None`` before any sample.
@@ -177,7 +194,8 @@ class StreamPublisher:
         endpoint: ZMQ endpoint to bind (default ``tcp://127.0.0.1:5556``, loopback only;
             ``tcp://127.0.0.1:*`` picks a free port, then read :attr:`endpoint`).
         rate_hz: publish rate, independent of the cameras.
-        lag_s: the pose sent at host time ``t`` is the one at ``t - lag_s``.
+        lag_s: the pose sent at host time ``t`` is the one at ``t - lag_s``; ``None``: automatic
+            (see module doc), within ``[lag_min_s, lag_max_s]``.
         protocol: ``mvfuse`` (docs/stream_schema.md) or ``sonic-v2`` (multiview.teleop.sonic).
         camera_names: view order of ``view_weights``.
         stats: where send timings and counts go.
@@ -185,17 +203,23 @@ class StreamPublisher:
     """
 
     def __init__(self, buffer: PoseBuffer, endpoint: str = DEFAULT_ENDPOINT, rate_hz: float = 50.0,
-                 lag_s: float = 0.04, protocol: str = "mvfuse", camera_names: tuple[str, ...] = (),
+                 lag_s: float | None = None, protocol: str = "mvfuse", camera_names: tuple[str, ...] = (),
                  stats: RuntimeStats | None = None, person: int | None = None,
-                 context: zmq.Context | None = None) -> None:
+                 context: zmq.Context | None = None, lag_min_s: float = 0.02, lag_max_s: float = 0.5) -> None:
         if rate_hz <= 0 or rate_hz > 2000:
             raise ValueError(f"rate_hz must be in (0, 2000], got {rate_hz}")
-        if lag_s < 0:
-            raise ValueError(f"lag_s must be >= 0, got {lag_s}")
+        if lag_s is not None and lag_s < 0:
+            raise ValueError(f"lag_s must be >= 0 (or None for automatic), got {lag_s}")
+        if not 0 <= lag_min_s <= lag_max_s:
+            raise ValueError(f"need 0 <= lag_min_s <= lag_max_s, got {lag_min_s}, {lag_max_s}")
         self.buffer = buffer
         self.endpoint = endpoint
         self.rate_hz = rate_hz
-        self.lag_s = lag_s
+        self.auto_lag = lag_s is None
+        self.lag_min_s, self.lag_max_s = lag_min_s, lag_max_s
+        self.lag_s = lag_min_s if lag_s is None else lag_s
+        self._lag_set = not self.auto_lag
+        self._last_now: float | None = None
         self.protocol = protocol
         self.camera_names = tuple(camera_names)
         self.stats = stats or RuntimeStats()
@@ -216,8 +240,22 @@ class StreamPublisher:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
+    def _update_lag(self, now: float) -> None:
+        target = self.buffer.suggested_lag()
+        if target is None:
+            return
+        target = min(max(target, self.lag_min_s), self.lag_max_s)
+        if not self._lag_set:  # first estimate: take it at once, nothing was streamed yet
+            self.lag_s, self._lag_set = target, True
+        else:
+            step = 0.005 * max(0.0, now - (self._last_now or now))  # 5 ms of lag per second at most
+            self.lag_s += min(max(target - self.lag_s, -step), step)
+        self._last_now = now
+
     def message_at(self, now: float) -> StreamMessage:
         """The message for host monotonic time ``now`` (exposed for tests and the benchmark)."""
+        if self.auto_lag:
+            self._update_lag(now)
         got = self.buffer.query(now - self.lag_s, now)
         wall = now + self._wall_offset
         if got is None:
@@ -252,6 +290,7 @@ class StreamPublisher:
             self.stats.incr("stale_messages")
         if msg.people:
             self.stats.record("age_at_publish", (msg.publish_time - msg.source_time) * 1e3)
+        self.stats.record("lag", self.lag_s * 1e3)
         return msg
 
     def _run(self) -> None:
