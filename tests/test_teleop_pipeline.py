@@ -113,3 +113,19 @@ def test_stream_matches_reconstruct(capture_and_model, tmp_path):
     msgs = [r.message for r in got if r.message.people and not r.message.stale and r.message.timestamp > 0.3]
     err = np.array([e for m in msgs for e in _reference_error(result, m)])
     assert len(msgs) > 30 and np.median(err) < 0.05
+
+
+def test_pipeline_fuses_a_frame_where_one_camera_saw_nobody(capture_and_model):
+    """The live contract the runtime relies on: a camera with no detection (it missed the person,
+    or stalled) gives a single-view body, not an error."""
+    from multiview.capture import read_capture
+    from multiview.pipeline import FusionPipeline
+    from multiview.reconstruct import load_models
+
+    cap_dir, model = capture_and_model
+    cap = read_capture(cap_dir, progress=False)
+    m = load_models(cap, model=model)
+    pipe = FusionPipeline(cap.rig, m.fusion, m.bridge)
+    k = next(k for k in range(cap.tracks["cam0"].num_frames) if cap.views("cam0", k))
+    people = pipe.fuse_frame([cap.views("cam0", k), []], timestamp=0.0)
+    assert len(people) == 1 and people[0].single_view and np.all(np.isfinite(people[0].joints))
