@@ -58,11 +58,12 @@ def run(args: argparse.Namespace) -> int:
 def run_live(args: argparse.Namespace) -> int:
     from calib import load_rig
     from fusion_model import load_body_model
-    from multiview.viewer.live import LiveViewer, serve_live
+    from multiview.viewer import serve
+    from multiview.viewer.live import LiveViewer
 
     rig = load_rig(args.rig) if args.rig else None
     viewer = LiveViewer(args.live, rig=rig, body_model=load_body_model(args.body or "standin"),
                         host=args.host, port=args.port)
     print(f"viewer at {viewer.url}, following {args.live}  (Ctrl-C to stop)", flush=True)
-    serve_live(viewer)
+    serve(viewer)
     return 0

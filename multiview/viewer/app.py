@@ -11,12 +11,28 @@ import shutil
 import threading
 import time
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import viser
 
-from multiview.viewer.content import FrameContent, SceneContent
+from multiview.viewer.content import FrameContent, SceneContent, weights_table
 from multiview.viewer.scene import InspectionScene
+
+
+class Stoppable(Protocol):
+    def stop(self) -> None: ...
+
+
+def quiet_viser_server(host: str, port: int) -> viser.ViserServer:
+    """A viser server without its start-up banner (it prints one even when not verbose)."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        return viser.ViserServer(host=host, port=port, verbose=False)
+
+
+def stop_quietly(server: viser.ViserServer) -> None:
+    with contextlib.redirect_stdout(io.StringIO()):
+        server.stop()
 
 
 class InspectionApp:
@@ -25,9 +41,7 @@ class InspectionApp:
     def __init__(self, content: SceneContent, *, host: str = "127.0.0.1", port: int = 8080,
                  fps: float | None = None, frame: int = 0) -> None:
         self.content = content
-        # viser prints its own banner even when not verbose; the CLI prints the URL itself.
-        with contextlib.redirect_stdout(io.StringIO()):
-            self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server = quiet_viser_server(host, port)
         self.scene = InspectionScene(self.server, content)
         self._frame_initial_camera()
         r = content.result
@@ -112,16 +126,14 @@ class InspectionApp:
         cams = self.content.camera_names
         lines = [f"**Frame {fc.index}** / {self.content.num_frames - 1}, t = {fc.timestamp:.3f} s", ""]
         if fc.people:
-            lines.append("| person | " + " | ".join(cams) + " | error |")
-            lines.append("|---" * (len(cams) + 2) + "|")
+            rows = []
             for p in fc.people:
                 if not p.valid:
-                    lines.append(f"| {p.person_id} | " + " | ".join("—" for _ in cams) + " | not seen |")
+                    rows.append((str(p.person_id), None, "not seen"))
                     continue
                 err = f"{p.error_mm:.0f} mm" if p.error_mm is not None else "—"
-                flag = " (1 view)" if p.single_view else ""
-                lines.append(f"| {p.person_id}{flag} | " + " | ".join(f"{w:.2f}" for w in p.view_weights)
-                             + f" | {err} |")
+                rows.append((f"{p.person_id}" + (" (1 view)" if p.single_view else ""), p.view_weights, err))
+            lines += weights_table(cams, rows, "error")
         else:
             lines.append("no people in this result")
         return "\n".join(lines)
@@ -163,12 +175,11 @@ class InspectionApp:
 
     def stop(self) -> None:
         self._stop.set()
-        with contextlib.redirect_stdout(io.StringIO()):
-            self.server.stop()
+        stop_quietly(self.server)
 
 
-def serve(app: InspectionApp) -> None:
-    """Block until Ctrl-C, then stop the server."""
+def serve(app: Stoppable) -> None:
+    """Block until Ctrl-C, then stop the app (anything with ``stop()``)."""
     try:
         while True:
             time.sleep(1.0)

@@ -6,7 +6,7 @@ world frame (z up), metres.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +29,16 @@ def person_color(i: int) -> tuple[int, int, int]:
 
 def camera_color(i: int) -> tuple[int, int, int]:
     return PALETTE[(len(PALETTE) - 1 - i) % len(PALETTE)]
+
+
+def weights_table(cameras: Sequence[str], rows: Sequence[tuple[str, np.ndarray | None, str]],
+                  last: str) -> list[str]:
+    """Markdown rows: one per person (label, weight per camera or None, last column)."""
+    out = ["| person | " + " | ".join(cameras) + f" | {last} |", "|---" * (len(cameras) + 2) + "|"]
+    for label, weights, tail in rows:
+        cells = ["—"] * len(cameras) if weights is None else [f"{w:.2f}" for w in weights]
+        out.append(f"| {label} | " + " | ".join(cells) + f" | {tail} |")
+    return out
 
 
 @dataclass(frozen=True)

@@ -7,21 +7,18 @@ per-view weights, the stale / single-view flags, the message rate and the latenc
 
 from __future__ import annotations
 
-import contextlib
-import io
 import threading
-import time
 from collections import deque
 
 import numpy as np
 import torch
-import viser
 
 from calib import Rig
 from fusion_model.rotations import quat_wxyz_to_axis_angle
 from multiview.teleop.schema import PersonState, StreamMessage
 from multiview.teleop.subscriber import StreamSubscriber
-from multiview.viewer.content import person_color
+from multiview.viewer.app import quiet_viser_server, stop_quietly
+from multiview.viewer.content import person_color, weights_table
 from multiview.viewer.scene import add_camera_nodes, bone_segments
 
 MAX_PEOPLE = 8
@@ -35,8 +32,7 @@ class LiveViewer:
 
     def __init__(self, endpoint: str, *, rig: Rig | None = None, body_model: torch.nn.Module | None = None,
                  host: str = "127.0.0.1", port: int = 8080) -> None:
-        with contextlib.redirect_stdout(io.StringIO()):
-            self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server = quiet_viser_server(host, port)
         self.server.scene.set_up_direction("+z")
         self.body_model = body_model
         self.handles: dict[str, object] = {"/grid": self.server.scene.add_grid("/grid", 8.0, 8.0)}
@@ -125,27 +121,15 @@ class LiveViewer:
         if not msg.people:
             lines.append("no person in the stream")
         else:
-            lines.append("| person | " + " | ".join(msg.camera_names) + " | flags |")
-            lines.append("|---" * (len(msg.camera_names) + 2) + "|")
+            rows = []
             for p in msg.people:
                 flags = ", ".join(f for f, on in (("stale", p.stale), ("single view", p.single_view)) if on) or "—"
-                lines.append(f"| {p.person_id} | " + " | ".join(f"{w:.2f}" for w in p.view_weights) + f" | {flags} |")
+                rows.append((str(p.person_id), p.view_weights, flags))
+            lines += weights_table(msg.camera_names, rows, "flags")
         return "\n".join(lines)
 
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
         self._sub.close()
-        with contextlib.redirect_stdout(io.StringIO()):
-            self.server.stop()
-
-
-def serve_live(viewer: LiveViewer) -> None:
-    """Block until Ctrl-C, then stop."""
-    try:
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        viewer.stop()
+        stop_quietly(self.server)
