@@ -10,7 +10,7 @@ are counted as unmatched, timestamps out of order are sorted and counted.
 :func:`estimate_offsets` finds a constant clock offset per camera from the data: it
 shifts a camera's timestamps over a range of candidate offsets and keeps the one that
 makes the anchor rays of the people it sees most consistent with the reference camera's
-(the geometry of :mod:`multiview.association`), refined below a frame by a parabola fitted
+(the geometry of :mod:`multiview.association`, rays only: the monocular depth would add noise), refined below a frame by a parabola fitted
 around the lowest cost.
 
 Offsets are seconds **added** to a camera's timestamps to put it on the reference clock:
@@ -154,10 +154,11 @@ class OffsetEstimate:
         frames_used: camera name -> frames that voted at the chosen offset.
         curves: camera name -> ``(offsets [S] s, median cost [S] m)`` over the searched offsets
             (``inf`` where too few frames overlapped).
-        distinct: camera name -> the minimum is a clean valley: at most ``0.8`` times the
-            curve's median, convex, and at least ``FIT_STEPS`` steps inside the searched range.
-            A flat curve (people barely moving) or one falling towards an edge of the range
-            does not identify an offset.
+        distinct: camera name -> the minimum is a sharp valley: convex, at least ``FIT_STEPS``
+            steps inside the searched range, and the cost ``FIT_STEPS`` frames either side is
+            at least ``SHARPNESS`` times the lowest and ``NOISE_FACTOR`` times the curve's noise
+            above it. People barely moving (a shallow, noisy valley) or a curve falling towards
+            an edge of the range do not identify an offset.
     """
 
     offsets: dict[str, float]
@@ -170,6 +171,12 @@ class OffsetEstimate:
 
 FIT_STEPS = 4
 """Steps on each side of the lowest cost that the parabola is fitted to."""
+
+SHARPNESS = 1.15
+"""An offset counts when the cost ``FIT_STEPS`` frames either side is this many times the lowest..."""
+
+NOISE_FACTOR = 3.0
+"""... and that rise is this many times the curve's step-to-step noise."""
 
 
 def _nearest(sorted_times: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -184,9 +191,10 @@ def _frame_cost(a: Rays, b: Rays) -> float:
     """Mean assigned pair cost of the people two cameras see at one moment; inf if either sees none."""
     if a.count == 0 or b.count == 0:
         return np.inf
-    c = pair_costs(a, b)
-    rows, cols = linear_sum_assignment(c)
-    return float(c[rows, cols].mean())
+    rows, cols = linear_sum_assignment(pair_costs(a, b))
+    # Who is who uses the monocular centroids too; how well they agree is the rays' alone
+    # (the monocular depth error would only add noise).
+    return float(pair_costs(a, b, mono_weight=0.0)[rows, cols].mean())
 
 
 def estimate_offsets(
@@ -239,13 +247,11 @@ def estimate_offsets(
         ts = t[order]
         curve = np.full(steps.size, np.inf)
         counts = np.zeros(steps.size, dtype=np.int64)
-        per_frame = np.full((steps.size, picks.size), np.inf)  # cost per step and reference frame
         for s, step in enumerate(steps):
             near, gap = _nearest(ts + step * period, t_ref[picks])
-            for j, (i, k) in enumerate(zip(picks, near)):
-                if gap[j] <= 0.5 * period:
-                    per_frame[s, j] = _frame_cost(rays[ref][i], rays[name][order[k]])
-            vals = per_frame[s][np.isfinite(per_frame[s])]
+            vals = np.array([_frame_cost(rays[ref][i], rays[name][order[k]])
+                             for i, k, g in zip(picks, near, gap) if g <= 0.5 * period])
+            vals = vals[np.isfinite(vals)]
             counts[s] = len(vals)
             if len(vals) >= min_frames:
                 curve[s] = float(np.median(vals))
@@ -271,5 +277,11 @@ def estimate_offsets(
         # A clean valley: well below the curve's median, convex, and inside the searched range
         # (a minimum at the edge of the range is a trend, not an offset).
         interior = finite.min() + FIT_STEPS <= b <= finite.max() - FIT_STEPS
-        distinct[name] = bool(curve[b] <= 0.8 * np.median(curve[finite]) and convex and interior)
+        # Sharp: FIT_STEPS frames either side already cost SHARPNESS times more, and that rise
+        # stands NOISE_FACTOR times above the step-to-step noise of the curve (robust: MAD of
+        # its differences). People barely moving give a shallow valley whose lowest point is noise.
+        noise = 1.4826 * float(np.median(np.abs(np.diff(curve[finite])))) / np.sqrt(2) if finite.size > 2 else np.inf
+        rise = min(curve[b - FIT_STEPS], curve[b + FIT_STEPS]) - curve[b] if interior else 0.0
+        sharp = interior and rise >= (SHARPNESS - 1) * curve[b] and rise >= NOISE_FACTOR * noise
+        distinct[name] = bool(convex and sharp)
     return OffsetEstimate(offsets, ref, costs, used, curves, distinct)

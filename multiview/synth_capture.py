@@ -9,8 +9,10 @@ ground truth lies beside it in ``ground_truth/truth.npz``, named by ``capture.to
 
 What is simulated, reusing ``fusion_model.synth``:
 
-* motion: clips of the procedural motion library (:func:`fusion_model.synth.motions.make_motion`)
-  placed in the world, feet on the floor; ``scenario="spread"`` puts the people side by side,
+* motion: 3-second clips of the procedural motion library
+  (:func:`fusion_model.synth.motions.make_motion`), blended at the seams, travelling clips
+  turned back towards each person's home spot so that long captures stay in view; feet on
+  the floor; ``scenario="spread"`` puts the people's homes side by side,
   ``"crossing"`` makes two people walk past each other (0.5 m apart at the crossing);
 * rig: :func:`fusion_model.synth.rigs.random_rig` around the people;
 * per camera and frame, a SAM 3D Body-like monocular prediction from the error model
@@ -43,6 +45,9 @@ SCENARIOS = ("spread", "crossing")
 KINDS = ("walk", "wave", "squat", "reach", "arm_raise", "lunge", "bend", "wide_stance")
 TRUTH_PATH = "ground_truth/truth.npz"
 CHUNK = 256  # frames posed per body-model call (bounded memory on long captures)
+CLIP = 90  # frames per motion clip of a long capture
+BLEND = 10  # frames over which consecutive clips' poses are blended
+MAX_TRAVEL = 1.5  # metres a clip may travel
 
 
 @dataclass(frozen=True)
@@ -102,6 +107,48 @@ def _yaw(a: np.ndarray) -> np.ndarray:
     return np.stack([c, -s, z, s, c, z, z, z, o], -1).reshape(*np.shape(a), 3, 3)
 
 
+def _clips(T: int, rng: np.random.Generator, fps: float, home: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A long motion near ``home`` (floor xy, metres) from clips of :data:`CLIP` frames.
+
+    Each clip is a random kind of the motion library; a clip that travels moves at most
+    :data:`MAX_TRAVEL` metres and, when it starts away from ``home``, is turned to head back to
+    it, so long captures stay in view; poses are blended over :data:`BLEND` frames at the seams.
+
+    Returns ``body_pose [T, 21, 3]``, ``root_rot [T, 3]`` (axis-angle, SMPL body frame),
+    ``yaw [T]`` (radians about world z) and ``xy [T, 2]``.
+    """
+    bp = np.zeros((T, 21, 3), np.float32)
+    rr = np.zeros((T, 3), np.float32)
+    yaw = np.zeros(T)
+    xy = np.zeros((T, 2))
+    psi = rng.uniform(0, 2 * np.pi)
+    pos = home.astype(np.float64).copy()
+    for a in range(0, T, CLIP):
+        n = min(CLIP, T - a)
+        m = make_motion(KINDS[rng.integers(len(KINDS))], max(n, 2), rng, fps)
+        path = np.stack([m.root_path[:n, 0], -m.root_path[:n, 1]], -1).astype(np.float64)  # SMPL (x, z) -> world (x, -y)
+        path -= path[0]
+        travel = np.linalg.norm(path[-1])
+        if travel > MAX_TRAVEL:  # a stage, not a street: the root slides a little slower than the gait
+            path *= MAX_TRAVEL / travel
+        disp = path[-1]
+        target = home - pos
+        if np.linalg.norm(disp) > 0.3 and np.linalg.norm(target) > 0.5:  # away from home: head back
+            psi = float(np.arctan2(target[1], target[0]) - np.arctan2(disp[1], disp[0]))
+        rot = _yaw(np.array(psi))[:2, :2]
+        xy[a:a + n] = pos + path @ rot.T
+        yaw[a:a + n] = psi
+        bp[a:a + n], rr[a:a + n] = m.body_pose[:n], m.root_rot[:n]
+        if a > 0:
+            k = min(BLEND, n)
+            w = np.linspace(0, 1, k + 2)[1:-1, None]
+            bp[a:a + k] = (1 - w[..., None]) * bp[a - 1] + w[..., None] * bp[a:a + k]
+            rr[a:a + k] = (1 - w) * rr[a - 1] + w * rr[a:a + k]
+        pos = xy[a + n - 1].copy()
+    return bp, rr, yaw, xy
+
+
 def _motions(cfg: SynthCaptureConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """True ``global_orient [P,T,3,3]`` (world), ``body_pose [P,T,21,3]`` axis-angle, floor ``xy [P,T,2]``."""
     P, T = cfg.people, cfg.frames
@@ -110,25 +157,20 @@ def _motions(cfg: SynthCaptureConfig, rng: np.random.Generator) -> tuple[np.ndar
     xy = np.zeros((P, T, 2))
     for p in range(P):
         if cfg.scenario == "crossing":
-            m = make_motion("walk", T, rng, cfg.fps)
+            body_pose = make_motion("walk", T, rng, cfg.fps).body_pose
             # Straight lines towards each other along x, 0.5 m apart in y; face the walking direction.
             heading = 0.0 if p == 0 else np.pi
             start = np.array([-1.6, 0.25]) if p == 0 else np.array([1.6, -0.25])
             xy[p] = start + np.outer(np.linspace(0, 1, T), [3.2 if p == 0 else -3.2, 0.0])
-            root_rot = np.zeros_like(m.root_rot)
+            root_rot = np.zeros((T, 3), np.float32)
             # Identity orientation faces -y; turn to face +x (p=0) or -x (p=1).
             yaw = np.full(T, heading + np.pi / 2)
         else:
-            m = make_motion(KINDS[rng.integers(len(KINDS))], T, rng, cfg.fps)
-            root_rot = m.root_rot
-            yaw0 = rng.uniform(0, 2 * np.pi)
-            yaw = np.full(T, yaw0)
-            path_world = np.stack([m.root_path[:, 0], -m.root_path[:, 1]], -1)  # SMPL (x, z) -> world (x, -y)
-            spread = 1.2 * (p - (P - 1) / 2)
-            xy[p] = np.array([spread, 0.0]) + (path_world - path_world.mean(0)) @ _yaw(np.array(yaw0))[:2, :2].T
+            spread = np.array([1.2 * (p - (P - 1) / 2), 0.0])
+            body_pose, root_rot, yaw, xy[p] = _clips(T, rng, cfg.fps, spread)
         R_body = axis_angle_to_matrix(torch.as_tensor(root_rot, dtype=torch.float64)).numpy()
         go[p] = _yaw(yaw) @ WORLD_FROM_SMPL_NP @ R_body
-        bp[p] = m.body_pose
+        bp[p] = body_pose
     return go, bp, xy
 
 
