@@ -142,9 +142,9 @@ def _run(args: argparse.Namespace) -> int:
         raise ValueError(f"--duration must be > 0, got {args.duration}")
     logging.basicConfig(level=logging.WARNING, format="mvfuse teleop: %(message)s")
     if args.protocol == "sonic-v2" and args.rate != 50:
-        # SONIC reads frame_index as a 50 Hz motion timeline (its policy rate).
-        print(f"mvfuse teleop: warning: SONIC plays streamed frames at 50 Hz; --rate {args.rate:g} changes the "
-              "motion's speed on the robot", file=sys.stderr)
+        # SONIC's own PICO streamer sends one frame_index per 50 Hz policy step.
+        print(f"mvfuse teleop: warning: SONIC's streamers send 50 Hz frames (its policy rate); at --rate "
+              f"{args.rate:g} the robot may replay the motion at another speed", file=sys.stderr)
     setup = build_runtime(args)
     print(f"mvfuse teleop: {setup.description}", file=sys.stderr)
     live = (lambda stats: print(f"[stats] {stats.live_line()}", file=sys.stderr, flush=True)) if args.stats else None
