@@ -53,6 +53,7 @@ def print_summary(summary: dict, title: str = "reconstruction") -> None:
         v = summary.get(key)
         if isinstance(v, dict):
             v = ", ".join(f"{k} {x * 1e3:+.1f} ms" for k, x in v.items())
+            key = "clock_offsets"
         elif isinstance(v, list):
             v = ", ".join(map(str, v))
         elif isinstance(v, float):
