@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -64,3 +65,15 @@ def test_bad_input_is_named(setup) -> None:
     rows = pipe.fuse_batch(frames)
     assert rows.num_rows == 2 and np.isfinite(rows.joints).all()
     assert pipe.report.problems() == ["camera 'cam0': detections with NaN/inf points (dropped): 1"]
+
+
+SHARED_MHR = Path(__file__).resolve().parents[1].parent / "shared" / "mhr"
+
+
+@pytest.mark.skipif(not (SHARED_MHR / "mhr2smpl_mapping.npz").exists(), reason="../shared/mhr (MHR assets) absent")
+def test_mhr_predictions_need_weights_for_smpl(setup) -> None:
+    """Real SAM 3D Body (MHR) predictions bridge to SMPL's 6890 vertices: stand-in weights refuse them clearly."""
+    cap, fusion, _ = setup
+    bridge = TopologyBridge.from_mhr(SHARED_MHR / "mhr2smpl_mapping.npz", SHARED_MHR / "mhr_face_mask.ply")
+    with pytest.raises(ValueError, match=r"maps to 6890 vertices but the fusion model's body \(mvfuse-standin\)"):
+        FusionPipeline(cap.rig, fusion, bridge)
