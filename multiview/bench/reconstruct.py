@@ -11,7 +11,8 @@ stand-in body), measured side by side in one process:
   smoothing + writing the result.
 
 Peak memory is the process's resident set size sampled every 5 ms during the fusion stage,
-reported as the peak and as the increase over the resident size before that stage.
+reported as the peak and as the increase over the resident size before that stage (the
+capture is synthesised in a child process, so it does not count).
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ import json
 import os
 import platform
 import shutil
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -74,15 +77,16 @@ def _stage(capture: Path, out: Path, model: str, mmap: bool, chunk: int) -> dict
 
 
 def run(args: argparse.Namespace) -> dict[str, object]:
-    from multiview.synth_capture import SynthCaptureConfig, synth_capture
-
     tmp = Path(tempfile.mkdtemp(prefix="mvfuse-bench-reconstruct-"))
     try:
         capture = Path(args.capture) if args.capture else tmp / "capture"
         synth_s = None
         if not args.capture:
+            # In a child process, so that this one's peak memory is the reconstruction's own.
             t0 = time.perf_counter()
-            synth_capture(capture, SynthCaptureConfig(cameras=2, people=1, frames=args.frames, seed=0, layout="packed"))
+            subprocess.run([sys.executable, "-m", "multiview", "synth", "capture", "-o", str(capture), "--cameras", "2",
+                            "--people", "1", "--frames", str(args.frames), "--seed", "0", "--layout", "packed",
+                            "--json"], check=True, stdout=subprocess.DEVNULL)
             synth_s = round(time.perf_counter() - t0, 1)
         torch.set_num_threads(args.threads or os.cpu_count() or 1)
         streamed = _stage(capture, tmp / "streamed.npz", args.model, True, args.chunk_frames)
