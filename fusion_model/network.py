@@ -86,7 +86,7 @@ class FusionNet(nn.Module):
         self.confidence = nn.Sequential(nn.Linear(c.feature, 64), nn.GELU(), nn.Linear(64, 1))
         self.num_out = 6 * (1 + NUM_BODY_JOINTS) + c.num_betas
         self.decoder = nn.Sequential(
-            nn.Linear(c.feature, c.decoder_hidden), nn.GELU(),
+            nn.Linear(c.feature + 1, c.decoder_hidden), nn.GELU(),
             nn.Linear(c.decoder_hidden, c.decoder_hidden), nn.GELU(),
             nn.Linear(c.decoder_hidden, self.num_out),
         )
@@ -119,12 +119,23 @@ class FusionNet(nn.Module):
             feat[mask] = self.encoder(x[mask])
         return feat, self.confidence(feat)[..., 0]
 
-    def decode(self, feature: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(*, F)`` pooled feature -> (global_orient ``(*, 3, 3)``, body_pose ``(*, 21, 3, 3)``, betas)."""
-        out = self.decoder(feature) + self.out_bias
+    def decode(self, feature: torch.Tensor, evidence: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(*, F)`` pooled feature -> (global_orient ``(*, 3, 3)``, body_pose ``(*, 21, 3, 3)``, betas).
+
+        ``evidence`` ``(*)``: how many views the feature effectively pools, ``1 / sum(w^2)`` (1 for
+        a single view, the default): with more evidence the decoder can lean less on its prior.
+        """
+        if evidence is None:
+            evidence = feature.new_ones(feature.shape[:-1])
+        out = self.decoder(torch.cat([feature, evidence[..., None] - 1], dim=-1)) + self.out_bias
         n_rot = 6 * (1 + NUM_BODY_JOINTS)
         rots = rot6d_to_matrix(out[..., :n_rot].unflatten(-1, (1 + NUM_BODY_JOINTS, 6)))
         return rots[..., 0, :, :], rots[..., 1:, :, :], out[..., n_rot:]
+
+    @staticmethod
+    def evidence(weights: torch.Tensor) -> torch.Tensor:
+        """Effective number of pooled views, ``1 / sum(w^2)``, ``[B]`` (exactly 1 for one view)."""
+        return 1.0 / weights.pow(2).sum(-1)
 
     @staticmethod
     def pool(feat: torch.Tensor, logits: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -143,7 +154,7 @@ class FusionNet(nn.Module):
         (and the views' ``[B, V, 3]`` canonical viewing directions)."""
         feat, logits = self.encode(points, view_dirs=view_dirs)
         pooled, weights, logits = self.pool(feat, logits, mask)
-        go, bp, betas = self.decode(pooled)
+        go, bp, betas = self.decode(pooled, self.evidence(weights))
         return NetworkOutput(go, bp, betas, weights, logits)
 
     def forward_views(self, points: torch.Tensor, view_dirs: torch.Tensor | None = None) -> tuple[NetworkOutput, torch.Tensor]:

@@ -54,17 +54,17 @@ class TrainConfig:
     num_points: int = 1000
     loss_points: int = 256
     frame: str = "world"
-    steps: int = 3000
-    batch_size: int = 512
+    steps: int = 2500
+    batch_size: int = 256
     lr: float = 2e-3
     weight_decay: float = 1e-4
     pool_size: int = 24576
-    refresh_every: int = 2
+    refresh_every: int = 0
     chunk: int = 512
-    val_size: int = 1024
+    val_size: int = 512
     val_every: int = 250
     seed: int = 0
-    view_dropout: float = 0.2
+    view_dropout: float = 0.1
     errors_scale: float = 1.0
     w_vertices: float = 1.0
     w_joints: float = 1.0
@@ -73,7 +73,7 @@ class TrainConfig:
     w_aux: float = 0.5
     w_conf: float = 0.02
     conf_temperature_m: float = 0.03
-    prior_steps: int = 300
+    prior_steps: int = 200
     threads: int = 0
     device: str = "auto"
     data: list[str] = field(default_factory=list)
@@ -213,7 +213,7 @@ class _Step(nn.Module):
     def forward(self, points: torch.Tensor, mask: torch.Tensor, view_dirs: torch.Tensor):
         feat, logits = self.net.encode(points, mask, view_dirs)
         pooled, weights, logits = self.net.pool(feat, logits, mask)
-        return self.net.decode(pooled), self.net.decode(feat), weights, logits
+        return self.net.decode(pooled, self.net.evidence(weights)), self.net.decode(feat), weights, logits
 
 
 class Trainer:
@@ -253,6 +253,7 @@ class Trainer:
         self.hip_reg = torch.as_tensor(subsample_regressor(self.arrays, self.indices)[1:3], dtype=torch.float32,
                                        device=self.device)
         S = min(10, self.arrays.num_betas)
+        torch.manual_seed(cfg.seed)                   # reproducible initial weights
         self.net = FusionNet(NetworkConfig(num_points=len(self.indices), num_betas=S)).to(self.device)
         self.step_module: nn.Module = _Step(self.net)
         if self.world > 1:
@@ -511,9 +512,21 @@ def plot_curves(history: dict[str, list], path: Path) -> None:
     plt.close(fig)
 
 
-def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, progress: bool = True) -> dict[str, float]:
-    """Train a fusion checkpoint into ``out_dir``; returns the last validation metrics."""
-    return Trainer(cfg, out_dir, resume=resume, progress=progress).train()
+def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, progress: bool = True,
+          export: str | Path | None = None) -> dict[str, float]:
+    """Train a fusion checkpoint into ``out_dir``; returns the last validation metrics.
+
+    ``export``: also write the final checkpoint as ``EXPORT.safetensors`` + ``EXPORT.json`` (e.g.
+    ``fusion_model/weights/default`` for the shipped weights).
+    """
+    trainer = Trainer(cfg, out_dir, resume=resume, progress=progress)
+    val = trainer.train()
+    if export is not None and trainer.rank == 0:
+        from fusion_model.checkpoint import load_fusion_model
+
+        final = load_fusion_model(trainer.out / "model", body=trainer.body_model)
+        save_checkpoint(export, final)
+    return val
 
 
 __all__ = ["TrainConfig", "Trainer", "train", "load_train_config", "default_indices", "plot_curves"]

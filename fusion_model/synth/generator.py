@@ -35,7 +35,7 @@ class SynthConfig:
         distance, height: camera placement ranges, metres.
     """
 
-    view_probs: tuple[float, ...] = (0.15, 0.4, 0.25, 0.2)
+    view_probs: tuple[float, ...] = (0.1, 0.4, 0.3, 0.2)
     errors: ErrorModel = DEFAULT_ERRORS
     betas_std: float = 1.0
     kinds: tuple[str, ...] | None = None

@@ -17,11 +17,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     from fusion_model.train import TrainConfig
 
     p = add_subcommand(sub, "train", "train fusion-network weights on synthetic multi-view data",
-                       "mvfuse train -o runs/standin --steps 1500   # the shipped default (see docs/fusion_model.md)")
+                       "mvfuse train -o runs/default --export fusion_model/weights/default   # the shipped weights")
     p.add_argument("-o", "--output", required=True, metavar="DIR",
                    help="output folder: model.safetensors + model.json, resume.pt, curves.png, history.json")
     p.add_argument("--config", metavar="FILE", help="JSON or TOML file with TrainConfig keys; flags override it")
     p.add_argument("--resume", action="store_true", help="continue from DIR/resume.pt")
+    p.add_argument("--export", metavar="NAME", help="also write the final weights as NAME.safetensors + NAME.json")
     p.add_argument("--data", nargs="+", metavar="NPZ", help="Fast SAM 3D Body training-pair files instead of synthetic data")
     p.add_argument("--amass", nargs="+", metavar="NPZ", help="AMASS .npz motions as the pose source")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -44,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     if args.amass:
         over["amass"] = list(args.amass)
     cfg = TrainConfig.from_dict({**asdict(cfg), **over}, "flags")
-    val = train(cfg, args.output, resume=args.resume, progress=not args.no_progress)
+    val = train(cfg, args.output, resume=args.resume, progress=not args.no_progress, export=args.export)
     if args.json:
         print(json.dumps(val))
     else:
