@@ -146,14 +146,16 @@ def _weights_path(model: str | Path) -> Path:
 
 
 @dataclass
-class _Models:
+class Models:
+    """What a reconstruction loads once: the body model, the fusion weights and the topology bridge."""
+
     body: BodyModel
     fusion: FusionModel
     bridge: TopologyBridge
 
 
 def load_models(capture: Capture, *, body: str | Path | None = None, model: str | Path = DEFAULT,
-                mhr_mapping: str | Path | None = None, mhr_mesh: str | Path | None = None) -> _Models:
+                mhr_mapping: str | Path | None = None, mhr_mesh: str | Path | None = None) -> Models:
     """Body model, fusion weights and the topology bridge the capture's predictions need."""
     fusion = load_fusion_model(model, body)
     bm = fusion.body
@@ -172,7 +174,7 @@ def load_models(capture: Capture, *, body: str | Path | None = None, model: str 
                 "mhr2smpl_mapping.npz and --mhr-mesh mhr_face_mask.ply, from the public MHR repository, "
                 "tools/mhr_smpl_conversion/assets/)")
         bridge = TopologyBridge.from_mhr(mhr_mapping, mhr_mesh)
-    return _Models(bm, fusion, bridge)
+    return Models(bm, fusion, bridge)
 
 
 class Reconstruction:
@@ -471,7 +473,8 @@ def _worker_init(args: dict, threads: int) -> None:
 
 
 def _worker_chunk(i: int) -> int:
-    assert _WORKER is not None
+    if _WORKER is None:
+        raise RuntimeError("reconstruction worker used before its initializer ran")
     _WORKER.run_chunk(i)
     return i
 
@@ -514,4 +517,4 @@ def reconstruct_many(captures: Sequence[str | Path], out_dir: str | Path, *, wor
 
 
 __all__ = ["ReconstructConfig", "ReconstructionReport", "Reconstruction", "ReconstructError", "reconstruct",
-           "reconstruct_many", "load_models", "CaptureError"]
+           "reconstruct_many", "load_models", "Models", "CaptureError"]
