@@ -57,3 +57,17 @@ def test_demo_writes_everything_and_reports_accuracy(tmp_path: Path, weights: st
     np.testing.assert_allclose(j, res.joints[0, v[0]:v[0] + len(j)], atol=1e-4)
     # The CLI exports the same result.
     assert main(["export", str(report.result), "--to", "csv", "-o", str(tmp_path / "j.csv")]) == 0
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shipped_weights() is None, reason="fusion weights are not shipped (fusion_model/weights/default.*)")
+def test_mvfuse_demo_json_with_the_shipped_weights(tmp_path: Path, capsys) -> None:
+    from multiview.cli import main
+
+    assert main(["demo", "--json", "--out", str(tmp_path)]) == 0
+    d = json.loads(capsys.readouterr().out)
+    fused, inputs = d["accuracy"]["fused"], d["accuracy"]["input_monocular"]
+    assert fused["frames"] >= 80
+    assert fused["mpjpe_mm"] < min(a["mpjpe_mm"] for a in inputs.values())
+    assert fused["root_mm"] < 0.5 * min(a["root_mm"] for a in inputs.values())
+    assert d["viewer_url"] is None and Path(d["result"]).is_file()
