@@ -22,7 +22,6 @@ def _run_cli(*argv):
     return rc, out.getvalue()
 
 
-@pytest.mark.slow
 def test_eval_json_schema_on_a_tiny_run(tmp_path):
     save_checkpoint(tmp_path, untrained_model())
     rc, out = _run_cli("eval", "--model", str(tmp_path), "--frames", "6", "--iterative-steps", "3", "--seed", "4", "--json")

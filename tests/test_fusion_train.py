@@ -16,7 +16,6 @@ def _cfg(**kw):
     return TrainConfig(**{**base, **kw})
 
 
-@pytest.mark.slow
 def test_a_few_steps_write_checkpoint_curves_and_resume(tmp_path):
     val = train(_cfg(), tmp_path, progress=False)
     assert np.isfinite(val["fused_mpjpe_mm"])

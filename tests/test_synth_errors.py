@@ -19,7 +19,6 @@ def _levels(errors, n=384):
     return 1000 * float(mpjpe(vj, gj)[m].mean()), 1000 * float(pa_mpjpe(vj, gj)[m].mean())
 
 
-@pytest.mark.slow
 def test_error_model_matches_sam3d_body_published_levels():
     # SAM 3D Body: 3DPW MPJPE ~55-60 mm, PA-MPJPE ~30-34 mm; EMDB ~62-65 mm / ~37-38 mm.
     m, pa = _levels(DEFAULT_ERRORS)

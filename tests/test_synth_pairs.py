@@ -50,7 +50,6 @@ def test_training_pair_errors_name_file_and_key(tmp_path):
         read_training_pairs(tmp_path / "missing.npz")
 
 
-@pytest.mark.slow
 def test_training_from_pair_files_runs_and_saves_a_camera_frame_checkpoint(tmp_path):
     from fusion_model.checkpoint import read_checkpoint_config
     from fusion_model.train import TrainConfig, train

@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
                     f"({args.errors}-like monocular errors)")
     cols = [("MPJPE mm", "mpjpe_mm"), ("PA-MPJPE mm", "pa_mpjpe_mm"), ("PVE mm", "pve_mm"),
             ("root mm", "root_err_mm"), ("orient deg", "orient_err_deg"), ("ms/frame", "ms_per_frame")]
-    t.add_column("method")
+    t.add_column("method", no_wrap=True)
     for name, _ in cols:
         t.add_column(name, justify="right")
     for method, m in result["methods"].items():
