@@ -66,7 +66,6 @@ def test_convert_needs_a_bridge_for_mhr_meshes(tmp_path):
     assert rc == 1 and "--mhr-mapping" in err.getvalue()
 
 
-@pytest.mark.slow
 def test_shipped_default_converts_exact_surfaces_accurately(tmp_path):
     assert (WEIGHTS_DIR / "default.safetensors").exists(), "the package must ship default weights"
     joints, R, t = _prediction_file(tmp_path / "pred.npz", n=1, seed=3)

@@ -52,7 +52,6 @@ def test_metrics_against_closed_forms():
     torch.testing.assert_close(mpjpe(off, j), torch.full((4,), 0.01 * 23 / 24))
 
 
-@pytest.mark.slow
 def test_shipped_default_beats_single_views_on_held_out_data():
     assert (WEIGHTS_DIR / "default.safetensors").exists(), "the package must ship default weights"
     from fusion_model import load_fusion_model

@@ -59,7 +59,7 @@ def convert_views(model, points_cam: np.ndarray, cam_R: np.ndarray, cam_t: np.nd
     R = torch.as_tensor(cam_R, dtype=dt)
     t = torch.as_tensor(cam_t, dtype=dt)
     with torch.no_grad():
-        fused = model.fuse(torch.as_tensor(points_cam, dtype=dt)[:, None], R[None], t[None],
+        fused = model.fuse(torch.tensor(np.asarray(points_cam), dtype=dt)[:, None], R[None], t[None],
                            return_vertices=vertices)
         # World -> this camera: orientation R @ go, points R x + t; transl keeps root = J(betas) + transl.
         go = R @ fused.global_orient
