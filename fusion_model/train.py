@@ -267,9 +267,14 @@ class Trainer:
         self.history: dict[str, list] = {"step": [], "loss": [], "val_step": [], "val_fused_mpjpe_mm": [],
                                          "val_single_mpjpe_mm": [], "val_orient_deg": [], "time_s": []}
         self.synth = None
+        self.poses = None
+        if cfg.amass:
+            from fusion_model.synth.amass import amass_pose_source
+
+            self.poses = amass_pose_source(cfg.amass)
         if not cfg.data:
             self.synth = SynthGenerator(self.arrays, self.indices, SynthConfig(errors=DEFAULT_ERRORS.scaled(cfg.errors_scale)),
-                                        seed=cfg.seed * 1000 + self.rank)
+                                        seed=cfg.seed * 1000 + self.rank, poses=self.poses)
         if resume:
             self._load_resume()
 
@@ -296,7 +301,8 @@ class Trainer:
         C = len(self.synth.config.view_probs)
         self.pool = Pool(cfg.pool_size, C, len(self.indices), self.net.config.num_betas)
         self._fill(self.pool, self.synth, "synthesising training pool")
-        val_gen = SynthGenerator(self.arrays, self.indices, self.synth.config, seed=10_000_019 + cfg.seed)
+        val_gen = SynthGenerator(self.arrays, self.indices, self.synth.config, seed=10_000_019 + cfg.seed,
+                                 poses=self.poses)
         self.val = Pool(cfg.val_size, 2, len(self.indices), self.net.config.num_betas)
         self._fill(self.val, val_gen, "synthesising validation set", num_views=2)
         self.train_size = len(self.pool)

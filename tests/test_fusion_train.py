@@ -56,3 +56,15 @@ def test_config_files_and_unknown_keys(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps({"stepz": 7}))
     with pytest.raises(ValueError, match="bad.json: unknown key"):
         load_train_config(tmp_path / "bad.json")
+
+
+def test_uncalibrated_camera_frame_mode_trains_and_fuses(tmp_path):
+    from _fusion_helpers import synth_batch
+
+    train(_cfg(steps=2, val_every=2, prior_steps=0, frame="camera"), tmp_path, progress=False)
+    m = load_fusion_model(tmp_path)
+    assert m.frame == "camera"
+    b = synth_batch(3, n=200)
+    with torch.no_grad():
+        f = m.fuse_world(b.points, b.R, b.t, b.mask)
+    assert torch.isfinite(f.joints).all()

@@ -96,3 +96,21 @@ def test_real_smplx_poses_as_a_pose_source():
     assert torch.all(diff.min(1).values < 1e-5)
     full = body(b.global_orient, b.body_pose, b.betas, b.transl).vertices
     assert torch.all(full[..., 2].min(1).values > -0.01)
+
+
+def test_training_draws_poses_from_amass_files(tmp_path):
+    from fusion_model.train import TrainConfig, Trainer
+
+    rng = np.random.default_rng(1)
+    np.savez(tmp_path / "seq.npz", poses=rng.normal(0, 0.1, (40, 72)).astype(np.float32), trans=np.zeros((40, 3)),
+             betas=np.zeros(10), mocap_framerate=np.array(30.0))
+    cfg = TrainConfig(num_points=200, steps=1, batch_size=8, pool_size=16, chunk=16, val_size=8, prior_steps=0,
+                      amass=[str(tmp_path / "seq.npz")])
+    t = Trainer(cfg, tmp_path / "run", progress=False)
+    assert t.synth.poses is t.poses and len(t.poses.body_pose) == 10      # every 4th of 40 frames
+    b = t.synth.batch(4, num_views=1)
+    real = torch.as_tensor(t.poses.body_pose)
+    from fusion_model.rotations import axis_angle_to_matrix
+
+    diff = (b.body_pose[:, None] - axis_angle_to_matrix(real)[None]).abs().flatten(2).max(-1).values
+    assert torch.all(diff.min(1).values < 1e-5)
