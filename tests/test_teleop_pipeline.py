@@ -82,15 +82,28 @@ def _teleop(cap, model, extra: list[str]) -> list:
     return got, summary
 
 
-def _reference_error(result, msg) -> list[float]:
-    """Per streamed person: the smallest joint error to the offline result interpolated at msg.timestamp."""
+def _reference_error(result, msg) -> list[tuple[float, float]]:
+    """Per streamed person: (translation error m, root rotation error rad) to the offline result
+    interpolated at msg.timestamp, for the nearest offline person. Pose parameters, not joints:
+    offline, one shape is kept per person; live, each frame's fused shape is streamed."""
+    from scipy.spatial.transform import Rotation, Slerp
+
     t = result.timestamps
     k = int(np.clip(np.searchsorted(t, msg.timestamp, side="right") - 1, 0, len(t) - 2))
     a = float(np.clip((msg.timestamp - t[k]) / (t[k + 1] - t[k]), 0.0, 1.0))
-    J = result.joints.astype(np.float64)
-    cands = [(1 - a) * J[i, k] + a * J[j, k + 1] for i in np.flatnonzero(result.valid[:, k])
-             for j in np.flatnonzero(result.valid[:, k + 1])]
-    return [min(float(np.abs(p.joints - c).max()) for c in cands) for p in msg.people]
+    out = []
+    for p in msg.people:
+        best = (np.inf, np.inf)
+        for i in np.flatnonzero(result.valid[:, k]):
+            for j in np.flatnonzero(result.valid[:, k + 1]):
+                tr = (1 - a) * result.transl[i, k] + a * result.transl[j, k + 1]
+                rots = Rotation.from_rotvec(np.stack([result.global_orient[i, k], result.global_orient[j, k + 1]]))
+                rot = Slerp([0.0, 1.0], rots)([a])[0]
+                e = (float(np.abs(p.transl - tr).max()),
+                     float((rot.inv() * Rotation.from_quat(p.root_quat_wxyz, scalar_first=True)).magnitude()))
+                best = min(best, e)
+        out.append(best)
+    return out
 
 
 def test_stream_matches_reconstruct(capture_and_model, tmp_path):
@@ -105,14 +118,14 @@ def test_stream_matches_reconstruct(capture_and_model, tmp_path):
     msgs = [r.message for r in got if r.message.people and not r.message.stale]
     assert len(msgs) > 50 and not any(r.has_nan() for r in got)
     err = np.array([e for m in msgs for e in _reference_error(result, m)])
-    assert np.percentile(err, 95) < 1e-3, err.max()
+    assert np.percentile(err[:, 0], 95) < 1e-3 and np.percentile(err[:, 1], 95) < 1e-3, err.max(0)
     span = got[-1].recv_time - got[0].recv_time
     assert len(got) >= 0.95 * 50 * span
     # Filtered: within the One Euro filter's lag of the offline poses.
     got, _ = _teleop(cap, model, [])
     msgs = [r.message for r in got if r.message.people and not r.message.stale and r.message.timestamp > 0.3]
     err = np.array([e for m in msgs for e in _reference_error(result, m)])
-    assert len(msgs) > 30 and np.median(err) < 0.05
+    assert len(msgs) > 30 and np.median(err[:, 0]) < 0.03 and np.median(err[:, 1]) < 0.05
 
 
 def test_pipeline_fuses_a_frame_where_one_camera_saw_nobody(capture_and_model):
