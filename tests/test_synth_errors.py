@@ -111,3 +111,11 @@ def test_mirror_pose_is_an_involution_and_swaps_legs():
     M = torch.diag(torch.tensor([-1.0, 1, 1]))
     torch.testing.assert_close(mirror_pose(bp)[:, 0], M @ bp[:, 1] @ M)     # left hip <- mirrored right hip
     torch.testing.assert_close(mirror_pose(bp)[:, 2], bp[:, 2])             # spine untouched
+
+
+def test_view_parameters_reproduce_each_views_full_mesh():
+    _, body = standin()
+    b = synth_batch(4, views=2, surface_m=0.0, miss_prob=0.0)
+    full = body(b.view_global_orient.flatten(0, 1), b.view_body_pose.flatten(0, 1), b.view_betas.flatten(0, 1),
+                b.view_transl.flatten(0, 1)).vertices.unflatten(0, (4, 2))
+    torch.testing.assert_close(full[:, :, indices()], b.points, atol=1e-5, rtol=0)

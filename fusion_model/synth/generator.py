@@ -66,7 +66,9 @@ class SynthBatch:
         K, R, t: ``[B, C, 3, 3]``, ``[B, C, 3, 3]`` (``R_cam_from_world``), ``[B, C, 3]``.
         keypoints_2d: ``[B, C, 24, 2]`` pixels, projection of each view's predicted joints.
         view_joints: ``[B, C, 24, 3]`` each view's predicted joints, world frame.
-        view_global_orient, view_body_pose, view_betas: each view's predicted parameters.
+        view_global_orient, view_body_pose, view_betas, view_transl: each view's predicted
+            parameters (world frame): ``body(view_global_orient, view_body_pose, view_betas,
+            view_transl)`` gives that view's full predicted mesh (without the surface noise).
         global_orient: ``[B, 3, 3]`` true world orientation; ``body_pose [B, 21, 3, 3]``;
             ``betas [B, S]``; ``transl [B, 3]``.
         joints: ``[B, 24, 3]`` true joints; ``gt_points [B, N, 3]`` true subsampled surface.
@@ -82,6 +84,7 @@ class SynthBatch:
     view_global_orient: torch.Tensor
     view_body_pose: torch.Tensor
     view_betas: torch.Tensor
+    view_transl: torch.Tensor
     global_orient: torch.Tensor
     body_pose: torch.Tensor
     betas: torch.Tensor
@@ -97,7 +100,7 @@ class SynthBatch:
     def select_views(self, views: list[int] | torch.Tensor) -> SynthBatch:
         """The same batch restricted to view slots ``views`` (e.g. one view alone)."""
         per_view = {"points", "mask", "K", "R", "t", "keypoints_2d", "view_joints",
-                    "view_global_orient", "view_body_pose", "view_betas"}
+                    "view_global_orient", "view_body_pose", "view_betas", "view_transl"}
         kw = {k: (v[:, views] if k in per_view else v) for k, v in self.__dict__.items()}
         return SynthBatch(**kw)
 
@@ -196,6 +199,7 @@ class SynthGenerator:
         return SynthBatch(
             points=v_pts, mask=mask, K=K, R=R, t=tt, keypoints_2d=kp2d, view_joints=v_joints,
             view_global_orient=err.global_orient, view_body_pose=err.body_pose, view_betas=err.betas,
+            view_transl=shift,
             global_orient=go, body_pose=bp, betas=betas, transl=transl, joints=joints, gt_points=gt_points,
             extras={"swapped": err.swapped},
         )
