@@ -65,7 +65,7 @@ class InspectionApp:
             target = r.joints[:, :, 0][r.valid].mean(axis=0)
         span = max([np.linalg.norm(p - target) for p in pts] + [3.0])
         cam = self.server.initial_camera
-        cam.position = tuple(target + np.array([0.0, -1.0, 0.6]) * span * 1.1)
+        cam.position = tuple(target + np.array([0.0, -1.0, 0.6]) * span * 0.8)
         cam.look_at = tuple(target)
         cam.up = (0.0, 0.0, 1.0)
 

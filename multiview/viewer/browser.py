@@ -6,7 +6,11 @@ machine's closed network refuses those connections).
 
 from __future__ import annotations
 
+import contextlib
+import logging
+import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -37,11 +41,12 @@ class HeadlessBrowser:
         exe = find_chromium()
         if exe is None:
             raise FileNotFoundError("no Chromium found (Debian: apt-get install chromium)")
-        self._profile = tempfile.TemporaryDirectory(prefix="mvfuse-chromium-")
+        # Chromium's helper processes may still write to the profile while it is removed.
+        self._profile = tempfile.TemporaryDirectory(prefix="mvfuse-chromium-", ignore_cleanup_errors=True)
         self._proc = subprocess.Popen(
             [exe, *CHROMIUM_FLAGS, f"--user-data-dir={self._profile.name}",
              f"--window-size={size[0]},{size[1]}", url],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
         )
         deadline = time.monotonic() + timeout_s
         while not server.get_clients():
@@ -56,9 +61,12 @@ class HeadlessBrowser:
         return self.client.get_render(height, width)
 
     def close(self) -> None:
-        if self._proc.poll() is None:
-            self._proc.kill()
-            self._proc.wait(timeout=10)
+        # A killed browser leaves half-open sockets that websockets logs as failed handshakes.
+        logging.getLogger("websockets.server").setLevel(logging.CRITICAL)
+        # Chromium runs helper processes: end its whole process group, not just the parent.
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self._proc.pid, signal.SIGKILL)
+        self._proc.wait(timeout=10)
         self._profile.cleanup()
 
     def __enter__(self) -> "HeadlessBrowser":

@@ -114,7 +114,7 @@ class InspectionScene:
                 verts = fc.truth_vertices[k] if k < len(fc.truth_vertices) else np.zeros((int(faces.max()) + 1, 3))
                 self.handles[base + "/mesh"] = self.server.scene.add_mesh_simple(
                     base + "/mesh", verts.astype(np.float32), faces.astype(np.uint32),
-                    color=(200, 200, 200), opacity=0.3, wireframe=True,
+                    color=(170, 170, 170), opacity=0.25,
                 )
             joints = fc.truth_joints[k] if k < len(fc.truth_joints) else rest
             self.handles[base + "/skeleton"] = self.server.scene.add_line_segments(
