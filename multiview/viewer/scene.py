@@ -148,7 +148,7 @@ class InspectionScene:
                 h.points = np.asarray(pts[k], np.float32) if present else _HIDDEN
                 # Point size follows the view's fusion weight, so a down-weighted view recedes.
                 w = float(weights[k]) if k < len(weights) else 1.0
-                h.point_size = 0.006 + 0.012 * w
+                h.point_size = 0.004 + 0.008 * w
                 h.visible = present and self.layer_visible["views"] and self.camera_visible.get(name, True)
                 k += 1
             if (h := self.handles.get(f"/cameras/{name}")) is not None:
