@@ -16,7 +16,8 @@ new camera's detections; pairs above ``max_cost`` are not matched. A person seen
 camera only is still a person (flagged single-view by the pipeline).
 
 Over time, :class:`Tracker` keeps identities by 3D proximity of the fused root joint,
-with a constant-velocity prediction so that two people crossing keep their ids.
+with a constant-velocity prediction so that two people crossing keep their ids; the root of a
+person seen by one camera is compared mostly across that camera's ray (its depth is monocular).
 """
 
 from __future__ import annotations
@@ -34,6 +35,10 @@ DEFAULT_MAX_COST = 0.30
 
 DEFAULT_MONO_WEIGHT = 0.2
 """Weight of the monocular centroid distance in the pair cost (depth errors are large)."""
+
+ALONG_RAY_WEIGHT = 0.25
+"""Weight of the along-ray part of a single-view root's distance to a track: a monocular depth
+is uncertain by about 6 % (25 cm at 4 m), its direction by about 1.5 cm."""
 
 
 @dataclass(frozen=True)
@@ -165,46 +170,69 @@ class Tracker:
     _tracks: list[_Track] = field(default_factory=list, repr=False)
     _next_id: int = field(default=0, repr=False)
 
-    def update(self, positions: np.ndarray, timestamp: float, gate_scale: np.ndarray | None = None) -> np.ndarray:
+    def update(self, positions: np.ndarray, timestamp: float, ray_origins: np.ndarray | None = None) -> np.ndarray:
         """Assign ids to the people of one frame.
 
         Args:
             positions: ``[K, 3]`` root positions, world frame, metres.
             timestamp: seconds; frames must come in increasing time.
-            gate_scale: ``[K]`` factor on ``max_distance`` per person (e.g. larger for a
-                single-view root, whose monocular depth jitters by decimetres); default 1.
-
-        Returns:
-            ``[K]`` int64 ids, stable over time.
+            ray_origins: ``[K, 3]`` for people seen by one camera, that camera's centre (their
+                root lies on its ray at a monocular depth, uncertain by decimetres); NaN rows
+                (or ``None``) for people triangulated from several views. A single-view root's
+                distance to a track counts its along-ray part at :data:`ALONG_RAY_WEIGHT`.
         """
         pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
         t = float(timestamp)
         self._tracks = [tr for tr in self._tracks if t - tr.time <= self.max_missing_s]
         ids = np.full(len(pos), -1, dtype=np.int64)
+        origins = None if ray_origins is None else np.asarray(ray_origins, dtype=np.float64).reshape(-1, 3)
         if self._tracks and len(pos):
             pred = np.stack([tr.position + tr.velocity * (t - tr.time) for tr in self._tracks])
             last = np.stack([tr.position for tr in self._tracks])
             # The nearer of the predicted and the last position: a velocity thrown off by one
-            # noisy (e.g. single-view) root must not lose a person standing still.
-            cost = np.minimum(np.linalg.norm(pred[:, None] - pos[None], axis=-1),
-                              np.linalg.norm(last[:, None] - pos[None], axis=-1))
-            gate = self.max_distance * (np.ones(len(pos)) if gate_scale is None else np.asarray(gate_scale, float))
-            rows, cols = linear_sum_assignment(cost / gate[None])
+            # noisy root must not lose a person standing still.
+            cost = np.minimum(self._distance(pred, pos, origins), self._distance(last, pos, origins))
+            rows, cols = linear_sum_assignment(cost)
             for r, c in zip(rows, cols):
-                if cost[r, c] <= gate[c]:
+                if cost[r, c] <= self.max_distance:
                     tr = self._tracks[r]
                     dt = t - tr.time
-                    if dt > 0:
-                        v = (pos[c] - tr.position) / dt
-                        speed = np.linalg.norm(v)
-                        if speed > self.max_speed:
-                            v *= self.max_speed / speed
-                        # Smooth the velocity: one noisy root should not throw the prediction.
-                        tr.velocity = v if tr.hits == 1 else 0.7 * tr.velocity + 0.3 * v
-                    tr.position, tr.time, tr.hits = pos[c].copy(), t, tr.hits + 1
+                    if origins is not None and np.isfinite(origins[c]).all():
+                        # One view: trust its ray, not its depth. The track moves to the point of
+                        # the ray nearest to where it was predicted; its velocity stays.
+                        d = pos[c] - origins[c]
+                        d /= max(np.linalg.norm(d), 1e-9)
+                        new = origins[c] + d * float((pred[r] - origins[c]) @ d)
+                    else:
+                        new = pos[c].copy()
+                        if dt > 0:
+                            v = (new - tr.position) / dt
+                            speed = np.linalg.norm(v)
+                            if speed > self.max_speed:
+                                v *= self.max_speed / speed
+                            # Smooth the velocity: one noisy root should not throw the prediction.
+                            tr.velocity = v if tr.hits == 1 else 0.7 * tr.velocity + 0.3 * v
+                    tr.position, tr.time, tr.hits = new, t, tr.hits + 1
                     ids[c] = tr.id
         for c in np.flatnonzero(ids < 0):
             self._tracks.append(_Track(self._next_id, pos[c].copy(), np.zeros(3), t))
             ids[c] = self._next_id
             self._next_id += 1
         return ids
+
+    @staticmethod
+    def _distance(tracks: np.ndarray, pos: np.ndarray, ray_origins: np.ndarray | None) -> np.ndarray:
+        """``[N, K]`` distances of track positions to roots, single-view roots measured along/across their ray."""
+        diff = tracks[:, None] - pos[None]  # [N, K, 3]
+        dist = np.linalg.norm(diff, axis=-1)
+        if ray_origins is None:
+            return dist
+        o = np.asarray(ray_origins, dtype=np.float64).reshape(-1, 3)
+        single = np.isfinite(o).all(axis=1)
+        if single.any():
+            d = pos[single] - o[single]
+            d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+            along = np.sum(diff[:, single] * d[None], axis=-1)
+            across = np.linalg.norm(diff[:, single] - along[..., None] * d[None], axis=-1)
+            dist[:, single] = np.hypot(across, ALONG_RAY_WEIGHT * along)
+        return dist

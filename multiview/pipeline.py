@@ -11,7 +11,8 @@ Everything heavy is loaded once in :class:`FusionPipeline`; frames go through ei
 * :meth:`FusionPipeline.fuse_frame`: one frame of :class:`~multiview.predictions.View` s,
   tracked, for live use (the teleop runtime), or
 * :meth:`FusionPipeline.fuse_batch`: many frames of dense arrays at once (one network call
-  per ``batch_size`` people), for offline reconstruction, returning columnar :class:`FusedRows`.
+  per ``batch_size`` people), for offline reconstruction, returning columnar :class:`FusedRows`
+  (identities then by :meth:`FusionPipeline.track` over the whole timeline).
 
 Camera slots are the rig's cameras in rig order: ``view_weights[c]`` and
 ``detections[c]`` refer to ``rig.cameras[c]``.
@@ -51,10 +52,6 @@ ANCHOR_JOINTS = (0, 1, 2, 3, 4, 5, 6, 9, 12, 15, 16, 17)
 """Joints (regressed from each detection's surface) whose rays associate detections across
 views: pelvis, hips, spine, knees, neck, head, shoulders. The trunk's joints move least under
 a monocular pose error; wrists and feet would add noise, not evidence."""
-
-SINGLE_VIEW_GATE = 2.0
-"""Factor on the tracker's distance gate for people seen by one camera (depth jitter)."""
-
 
 @dataclass(frozen=True)
 class FusedPerson:
@@ -233,7 +230,7 @@ class FusionPipeline:
         """
         frame = self.views_to_arrays([views_per_camera])
         rows = self.fuse_batch(frame)
-        self.track(rows, np.array([timestamp], dtype=np.float64), self.tracker)
+        self.track(rows, np.array([timestamp], dtype=np.float64), self.tracker, self.rig)
         return [rows.person(r, timestamp) for r in range(rows.num_rows)]
 
     def views_to_arrays(self, frames: Sequence[Sequence[Sequence[View]]]) -> FrameArrays:
@@ -392,18 +389,21 @@ class FusionPipeline:
         return out
 
     @staticmethod
-    def track(rows: FusedRows, timestamps: np.ndarray, tracker: Tracker) -> None:
+    def track(rows: FusedRows, timestamps: np.ndarray, tracker: Tracker, rig: Rig) -> None:
         """Assign stable ids to ``rows`` in place, frame by frame in time order, with ``tracker``.
 
         ``timestamps[k]`` is the time of batch frame ``k``; the pelvis joint is tracked. A person
-        seen by one camera gets :data:`SINGLE_VIEW_GATE` times the tracker's distance gate: its
-        root has the monocular depth error.
+        seen by one camera is compared mostly across that camera's ray (its root's depth is
+        monocular): ``rig`` gives the camera centres.
         """
+        centers = rig.centers
         order = np.argsort(rows.frame, kind="stable")
         frames = rows.frame[order]
         starts = np.flatnonzero(np.r_[True, frames[1:] != frames[:-1]]) if len(frames) else np.zeros(0, np.int64)
         for a, b in zip(starts, np.r_[starts[1:], len(frames)]):
             idx = order[a:b]
-            single = (rows.detections[idx] >= 0).sum(axis=1) <= 1
-            gate = np.where(single, SINGLE_VIEW_GATE, 1.0)
-            rows.person_id[idx] = tracker.update(rows.joints[idx, 0], float(timestamps[frames[a]]), gate)
+            seen = rows.detections[idx] >= 0
+            origins = np.full((len(idx), 3), np.nan)
+            single = seen.sum(axis=1) == 1
+            origins[single] = centers[np.argmax(seen[single], axis=1)]
+            rows.person_id[idx] = tracker.update(rows.joints[idx, 0], float(timestamps[frames[a]]), origins)

@@ -71,6 +71,7 @@ class ReconstructConfig:
         max_cost: association threshold, metres.
         track_distance: metres a person may move between frames and keep its id.
         track_missing_s: seconds an unseen person keeps its id.
+        min_track_frames: tracks with fewer frames are dropped (a ghost detection, not a person).
         smooth_window_s: smoothing window in seconds (0: no smoothing; gaps are still filled).
         max_gap: longest gap (frames) filled by interpolation.
         batch_size: people per network call.
@@ -84,6 +85,7 @@ class ReconstructConfig:
     max_cost: float = DEFAULT_MAX_COST
     track_distance: float = 0.6
     track_missing_s: float = 1.0
+    min_track_frames: int = 3
     smooth_window_s: float = DEFAULT_WINDOW_S
     max_gap: int = DEFAULT_MAX_GAP
     batch_size: int = 4096
@@ -417,8 +419,15 @@ class Reconstruction:
         cfg = self.config
         ts = self.match.timestamps
         tracker = Tracker(max_distance=cfg.track_distance, max_missing_s=cfg.track_missing_s)
-        FusionPipeline.track(rows, ts, tracker)
-        ids = np.unique(rows.person_id)
+        FusionPipeline.track(rows, ts, tracker, self.rig)
+        ids, counts = np.unique(rows.person_id, return_counts=True)
+        short = ids[counts < cfg.min_track_frames]
+        if short.size:
+            drop = np.isin(rows.person_id, short)
+            self.notes.append(f"{short.size} track(s) shorter than {cfg.min_track_frames} frames dropped as spurious "
+                              f"({int(drop.sum())} person-frame(s))")
+            rows = FusedRows(**{f: getattr(rows, f)[~drop] for f in FusedRows.FIELDS})
+            ids = ids[counts >= cfg.min_track_frames]
         P, T, C, S = len(ids), self.match.num_frames, len(self.rig), self.models.body.num_betas
         col = np.searchsorted(ids, rows.person_id)
         z = np.zeros

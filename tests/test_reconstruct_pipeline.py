@@ -36,7 +36,7 @@ def test_live_frames_equal_the_batch(setup) -> None:
     frames = FrameArrays([np.asarray(cap.tracks[n].vertices) + np.asarray(cap.tracks[n].cam_t)[:, :, None] for n in names],
                          [np.asarray(cap.tracks[n].valid) for n in names])
     rows = offline.fuse_batch(frames)
-    offline.track(rows, np.asarray(cap.tracks[names[0]].timestamps), offline.tracker)
+    offline.track(rows, np.asarray(cap.tracks[names[0]].timestamps), offline.tracker, cap.rig)
     for t in range(T):
         people = live.fuse_frame([cap.views(n, t) for n in names], timestamp=float(cap.tracks[names[0]].timestamps[t]))
         mine = np.flatnonzero(rows.frame == t)
