@@ -80,3 +80,23 @@ def test_tracker_starts_new_id_after_long_absence() -> None:
     again = tracker.update(np.zeros((1, 3)), 0.3)
     later = tracker.update(np.zeros((1, 3)), 2.0)
     assert first[0] == again[0] != later[0]
+
+
+def test_tracker_trusts_a_single_view_ray_not_its_depth() -> None:
+    """A person walking slowly; every 4th frame one camera only, its root 0.6 m off along that ray."""
+    tracker = Tracker()
+    cam = np.array([-4.0, -2.5, 1.4])
+    ids, positions = [], []
+    for k in range(60):
+        p = np.array([-0.5 + 0.01 * k, 0.1, 1.0])
+        origins = np.full((1, 3), np.nan)
+        if k % 4 == 3:
+            d = (p - cam) / np.linalg.norm(p - cam)
+            p = p + 0.6 * d  # monocular depth error
+            origins[0] = cam
+        ids.append(int(tracker.update(p[None], k / 30.0, origins)[0]))
+        positions.append(tracker._tracks[0].position.copy())
+    assert set(ids) == {0}
+    # The track was never pulled along the ray by the single-view depth.
+    truth = np.array([[-0.5 + 0.01 * k, 0.1, 1.0] for k in range(60)])
+    assert np.linalg.norm(np.array(positions) - truth, axis=1).max() < 0.05
