@@ -195,11 +195,17 @@ class FusionPipeline:
         self.bridge = bridge
         indices = fusion_model.indices.cpu().numpy()
         sub = bridge.subset(indices)
-        self.source_ids = np.unique(sub.index)
+        single = sub.index[:, 0]
+        one_to_one = sub.index.shape[1] == 1 and np.all(sub.weights == 1) and len(np.unique(single)) == len(single)
+        # Body-topology input (a one-to-one bridge): read the network's vertices in its own order,
+        # so that bridging is a plain copy; otherwise every source vertex any target needs, sorted.
+        self.source_ids = single.copy() if one_to_one else np.unique(sub.index)
         """Source vertices the network reads (through the bridge): a reader may give only these."""
         self._sub_bridge = sub
-        self._compact_bridge = TopologyBridge(np.searchsorted(self.source_ids, sub.index), sub.weights,
-                                              len(self.source_ids), name=f"{bridge.name}[compact]")
+        where = np.full(bridge.num_source, -1, dtype=np.int64)
+        where[self.source_ids] = np.arange(len(self.source_ids))
+        self._compact_bridge = TopologyBridge(where[sub.index], sub.weights, len(self.source_ids),
+                                              name=f"{bridge.name}[compact]")
         self._compact_identity = self._compact_bridge.is_identity  # body-topology input: a plain copy
         self._anchor_regressor = fusion_model.regressor[list(ANCHOR_JOINTS)].double().cpu().numpy()  # [K, n]
         self.max_cost, self.batch_size = float(max_cost), int(batch_size)

@@ -350,7 +350,8 @@ class Reconstruction:
         valid = np.zeros((len(frames), P), bool)
         if have.any():
             rows = frames[have]
-            v = np.asarray(tr.vertices[rows])[:, :, ids].astype(np.float32)
+            # One gather of just the needed vertices (memory-mapped or not), not whole frames.
+            v = np.asarray(tr.vertices[np.ix_(rows, np.arange(P), ids)], dtype=np.float32)
             pts[have] = v + np.asarray(tr.cam_t[rows], np.float32)[:, :, None]
             valid[have] = np.asarray(tr.valid[rows])
         return pts, valid

@@ -8,7 +8,9 @@ stand-in body), measured side by side in one process:
 * ``streamed``: the same capture memory-mapped, chunks read as they are fused (what a long
   recording does), with its fusion-stage rate and peak memory;
 * the stages around them: opening the capture and estimating clock offsets, and tracking +
-  smoothing + writing the result.
+  smoothing + writing the result;
+* ``FusionModel.fuse`` alone on batches of the same shape: the network + body-model floor
+  under the pipeline.
 
 Peak memory is the process's resident set size sampled every 5 ms during the fusion stage,
 reported as the peak and as the increase over the resident size before that stage (the
@@ -73,7 +75,23 @@ def _stage(capture: Path, out: Path, model: str, mmap: bool, chunk: int) -> dict
     return {"frames": frames, "open_and_sync_s": round(opened, 3), "fuse_s": round(fuse_s, 3),
             "fuse_frames_per_s": round(frames / fuse_s, 1), "track_smooth_write_s": round(finish_s, 3),
             "peak_rss_mb": round(mem.peak, 1), "rss_increase_mb": round(mem.peak - mem.start, 1),
-            "people": result.num_people}
+            "people": result.num_people, "_rec": rec}
+
+
+def _network_floor(rec, frames: int, chunk: int) -> float:
+    """Frames per second of ``FusionModel.fuse`` alone on the same batches (2 views, the subsample)."""
+    fusion = rec.models.fusion
+    C, n = len(rec.rig), fusion.num_points
+    pts = torch.randn(chunk, C, n, 3) * 0.3 + torch.tensor([0.0, 0.0, 3.0])
+    R = torch.as_tensor(rec.rig.R_cam_from_world, dtype=fusion.body.dtype)
+    t = torch.as_tensor(rec.rig.t_cam_from_world, dtype=fusion.body.dtype)
+    mask = torch.ones(chunk, C, dtype=torch.bool)
+    with torch.no_grad():
+        fusion.fuse(pts, R, t, mask)
+        t0 = time.perf_counter()
+        for _ in range(max(1, frames // chunk)):
+            fusion.fuse(pts, R, t, mask)
+    return max(1, frames // chunk) * chunk / (time.perf_counter() - t0)
 
 
 def run(args: argparse.Namespace) -> dict[str, object]:
@@ -91,10 +109,13 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         torch.set_num_threads(args.threads or os.cpu_count() or 1)
         streamed = _stage(capture, tmp / "streamed.npz", args.model, True, args.chunk_frames)
         in_memory = _stage(capture, tmp / "in_memory.npz", args.model, False, args.chunk_frames)
+        floor = _network_floor(in_memory.pop("_rec"), in_memory["frames"], args.chunk_frames)
+        streamed.pop("_rec")
         return {
             "benchmark": "reconstruct", "cameras": 2, "people": 1, "frames": in_memory["frames"],
             "chunk_frames": args.chunk_frames, "torch_threads": torch.get_num_threads(),
             "in_memory": in_memory, "streamed": streamed, "synthesis_s": synth_s,
+            "fusion_model_alone_frames_per_s": round(floor, 1),
             "target_frames_per_s": 1000, "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         }
     finally:
@@ -115,6 +136,8 @@ def _main(args: argparse.Namespace) -> int:
     for key in ("fuse_frames_per_s", "fuse_s", "open_and_sync_s", "track_smooth_write_s", "peak_rss_mb", "rss_increase_mb"):
         t.add_row(key.replace("_", " "), str(out["in_memory"][key]), str(out["streamed"][key]))
     Console().print(t)
+    print(f"FusionModel.fuse alone on the same batches: {out['fusion_model_alone_frames_per_s']} frames/s "
+          f"(target for reconstruct: {out['target_frames_per_s']})")
     return 0
 
 
