@@ -90,9 +90,9 @@ def print_report(report: DemoReport) -> None:
     from rich.table import Table
 
     console = Console()
-    table = Table(title="mvfuse demo: accuracy against the known truth (synthetic, stand-in body, not SMPL)")
-    for col in ("estimate", "MPJPE mm", "PA-MPJPE mm", "root mm", "orient deg", "frames"):
-        table.add_column(col, justify="left" if col == "estimate" else "right")
+    table = Table(title="accuracy vs the known truth (synthetic; stand-in body, not SMPL)")
+    for col in ("estimate", "MPJPE mm", "PA-MPJPE mm", "root mm", "orient °", "frames"):
+        table.add_column(col, justify="left" if col == "estimate" else "right", no_wrap=col == "estimate")
 
     def row(label: str, a: Accuracy, style: str | None = None) -> None:
         f = lambda v: "-" if v != v else f"{v:.1f}"  # noqa: E731  (NaN -> '-')
@@ -101,9 +101,9 @@ def print_report(report: DemoReport) -> None:
     n = len(report.single_view)
     row(f"fused, {n} cameras", report.fused, "bold green")
     for name, a in report.single_view.items():
-        row(f"{name} alone (same pipeline, 1 view)", a)
+        row(f"{name} alone, same pipeline", a)
     for name, a in report.inputs.items():
-        row(f"{name} input mesh (monocular)", a)
+        row(f"{name} input (monocular)", a)
     console.print(table)
     for line in report.problems:
         console.print(f"[yellow]problem:[/yellow] {line}")
