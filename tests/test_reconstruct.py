@@ -82,6 +82,7 @@ def test_a_three_frame_clock_offset_is_found(tmp_path: Path, body, weights: str)
     assert rec.match.num_frames == 60  # back on one timeline
 
 
+@pytest.mark.slow
 def test_interrupted_run_resumes_to_identical_result(tmp_path: Path, body, weights: str) -> None:
     sc = _capture(tmp_path, body, cameras=2, people=1, seed=3)
     cfg = ReconstructConfig(chunk_frames=8)
