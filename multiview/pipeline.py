@@ -330,7 +330,7 @@ class FusionPipeline:
         elif v.any():
             x = torch.from_numpy(np.ascontiguousarray(p[v], dtype=np.float32))
             s[v] = bridge(x).numpy()
-        bad = v & ~np.isfinite(s.reshape(*v.shape, -1)).all(axis=-1)
+        bad = v & ~np.isfinite(s.reshape(*v.shape, s.shape[-2] * 3)).all(axis=-1)  # explicit size: D may be 0
         self.report.add(f"camera '{self.rig[camera].name}': detections with NaN/inf points (dropped)", int(bad.sum()))
         v &= ~bad
         s[~v] = 0.0
@@ -339,7 +339,8 @@ class FusionPipeline:
     def anchor_rays(self, camera: int, sub: np.ndarray, valid: np.ndarray) -> list[Rays]:
         """Per frame, the anchor :class:`Rays` of one camera's valid detections (``sub`` from :meth:`subsample`)."""
         F, D, n, _ = sub.shape
-        a = (self._anchor_regressor.astype(np.float32) @ sub.reshape(F * D, n, 3)).reshape(F, D, -1, 3)  # camera frame
+        A = self._anchor_regressor.shape[0]
+        a = (self._anchor_regressor.astype(np.float32) @ sub.reshape(F * D, n, 3)).reshape(F, D, A, 3)  # camera frame
         return [rays_from_anchors(self.rig, camera, a[f][valid[f]]) for f in range(sub.shape[0])]
 
     def _anchors_world(self, camera: int, sub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -358,6 +359,10 @@ class FusionPipeline:
         ``max_cost``.
         """
         C = self.num_cameras
+        # A camera with no detection slots at all (D = 0) takes one empty slot, so the vectorised
+        # path below can index "its one detection" like any other camera's.
+        sub = [x if x.shape[1] else np.zeros((F, 1) + x.shape[2:], x.dtype) for x in sub]
+        valid = [v if v.shape[1] else np.zeros((F, 1), bool) for v in valid]
         counts = np.stack([v.sum(axis=1) for v in valid], axis=1) if C else np.zeros((F, 0), int)
         out: list[list[list[tuple[int, int]]]] = [[] for _ in range(F)]
         simple = np.flatnonzero((counts <= 1).all(axis=1)) if C else np.arange(F)
