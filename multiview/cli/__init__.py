@@ -13,27 +13,32 @@ import sys
 from collections.abc import Sequence
 
 _COMMANDS: tuple[str, ...] = (
-    "bench",
-    "body",
-    "calibrate",
-    "capture",
-    "listen",
-    "rig",
-    "teleop",
-    "view",
+    # the three uses, and the demo that shows them
+    "demo",
     "reconstruct",
     "export",
+    "teleop",
+    "listen",
+    "view",
+    # calibration and inputs
+    "calibrate",
+    "rig",
+    "capture",
     "synth",
-    "demo",
+    # models
+    "convert",
     "train",
     "eval",
-    "convert",
+    "body",
+    "bench",
 )
 
 EPILOG = """examples:
-  mvfuse demo                          # synthetic two-camera capture -> fused bodies -> viewer
-  mvfuse body standin -o standin.npz   # write the license-free stand-in body (not SMPL)
-  mvfuse bench body --json             # body-model forward-kinematics timings
+  mvfuse demo                                   # synthetic two-camera capture -> fused bodies -> viewer
+  mvfuse reconstruct CAPTURE -o result.npz      # a recorded multi-camera capture -> world-frame motion
+  mvfuse teleop --source synthetic --stats      # live fusion streamed over ZMQ at 50 Hz
+  mvfuse view result.npz --capture CAPTURE      # inspect it in the Viser web viewer
+  mvfuse body standin -o standin.npz            # write the license-free stand-in body (not SMPL)
 run 'mvfuse COMMAND --help' for each command's options and an example."""
 
 
