@@ -15,7 +15,7 @@ from torch import nn
 
 from fusion_model._checks import check_finite, check_shape
 from fusion_model.body import STANDIN, BodyArrays, BodyModel, body_fingerprint, load_body_arrays
-from fusion_model.canonical import Canonical, Frame, canonicalize
+from fusion_model.canonical import Canonical, Frame, canonicalize, yaw_rotation
 from fusion_model.fused_body import FusedBody
 from fusion_model.network import FusionNet, NetworkOutput
 from fusion_model.root import camera_centres, intersect_rays
@@ -129,9 +129,45 @@ class FusionModel(nn.Module):
         cam_t = cam_t.to(pts.dtype).expand(B, V, 3)
         mask = torch.ones(B, V, dtype=torch.bool, device=pts.device) if mask is None else mask.bool()
         check_shape(mask, [B, V], "mask")
-        can = self.canonical(pts, mask, cam_R, cam_t)
-        out = self.net(can.points, mask, can.view_dirs)
-        return self.assemble(out, can, pts, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
+        if self.frame != "world":
+            can = self.canonical(pts, mask, cam_R, cam_t)
+            out = self.net(can.points, mask, can.view_dirs)
+            return self.assemble(out, can, pts, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
+        return self._fuse_world_fast(pts, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
+
+    def _fuse_world_fast(self, pts: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor, mask: torch.Tensor, *,
+                         refine: bool, return_vertices: bool) -> FusedBody:
+        """:meth:`canonical` + network + :meth:`assemble` for ``frame="world"`` in fewer, larger ops.
+
+        Same maths (``tests/test_fusion_fastpath.py`` checks it against that composition): the
+        pelvis and both hips are regressed once in one product and reused by the canonical frame
+        and the root rays, the view surfaces and viewing directions are rotated and masked as one
+        network input row, and small-batch bookkeeping (shape checks of the pieces) is skipped.
+        Inputs are validated by :meth:`fuse_world`.
+        """
+        net = self.net
+        m = mask[..., None]                                                  # [B, V, 1]
+        regressed = torch.matmul(self.regressor[:3], pts)                    # [B, V, 3 (pelvis, l/r hip), 3]
+        centroids = pts.mean(dim=2)                                          # [B, V, 3]
+        axis = torch.where(m, regressed[:, :, 1] - regressed[:, :, 2], 0.0).sum(1)
+        canon_from_world = yaw_rotation(-torch.atan2(axis[:, 1], axis[:, 0]))  # [B, 3, 3]
+        world_to_canon_t = canon_from_world.transpose(-1, -2)[:, None]      # row vectors: x @ C^T
+        centres = camera_centres(cam_R, cam_t)
+        points = torch.matmul(pts - centroids[:, :, None], world_to_canon_t)
+        dirs = torch.matmul(torch.nn.functional.normalize(centroids - centres, dim=-1)[:, :, None], world_to_canon_t)
+        x = torch.where(m, torch.cat([points.flatten(2), dirs[:, :, 0]], dim=-1), 0.0)
+        feat = net.encoder(x)
+        pooled, weights, _ = net.pool(feat, net.confidence(feat)[..., 0], mask)
+        go, body_pose, betas = net.decode(pooled, net.evidence(weights))
+        if refine:
+            if self.prior is None:
+                raise ValueError("refine=True: this checkpoint has no pose prior (train one with 'mvfuse train --prior')")
+            body_pose = self.prior(body_pose)
+        go_world = world_to_canon_t[:, 0] @ go
+        root = intersect_rays(centres, regressed[:, :, 0], mask, depth_prior=self.root_depth_prior)
+        transl = root - self.rest_pelvis(betas)
+        posed = self.body(go_world, body_pose, betas, transl, return_vertices=return_vertices)
+        return FusedBody(go_world, body_pose, betas, transl, weights, posed.joints, posed.vertices)
 
     def assemble(self, out: NetworkOutput, can: Canonical, pts: torch.Tensor, cam_R: torch.Tensor,
                  cam_t: torch.Tensor, mask: torch.Tensor, *, refine: bool = False,

@@ -1,0 +1,92 @@
+"""The fused fast path (``FusionModel.fuse`` / ``fuse_world``) against the straightforward composition.
+
+The reference composes the documented pieces one by one: :func:`fusion_model.canonical.canonicalize`
+-> ``FusionNet.forward`` -> ``FusionModel.assemble`` (pelvis regression, root rays, FK). The fast
+path must give the same bodies to float32 rounding, for 1, 7 and 64 frames, 1-3 views, random
+masks (with garbage in the missing views), joints only or with vertices, and the pose prior.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from _fusion_helpers import synth_batch, untrained_model
+
+FIELDS = ("global_orient", "body_pose", "betas", "transl", "view_weights", "joints", "vertices")
+
+
+def _reference(model, points_world, cam_R, cam_t, mask, *, refine=False, return_vertices=False):
+    B, V = points_world.shape[:2]
+    pts = model.subsample(points_world)
+    cam_R, cam_t = cam_R.expand(B, V, 3, 3), cam_t.expand(B, V, 3)
+    can = model.canonical(pts, mask, cam_R, cam_t)
+    out = model.net(can.points, mask, can.view_dirs)
+    return model.assemble(out, can, pts, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
+
+
+def _random_mask(B: int, V: int, gen: torch.Generator) -> torch.Tensor:
+    mask = torch.rand(B, V, generator=gen) < 0.6
+    mask[torch.arange(B), torch.randint(0, V, (B,), generator=gen)] = True   # one view at least
+    return mask
+
+
+def _assert_same(fast, ref):
+    for k in FIELDS:
+        a, b = getattr(fast, k), getattr(ref, k)
+        if b is None:
+            assert a is None, k
+            continue
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5, msg=lambda m: f"{k}: {m}")
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    from fusion_model import load_fusion_model
+
+    return load_fusion_model("default")
+
+
+@pytest.mark.parametrize("frames", [1, 7, 64])
+@pytest.mark.parametrize("views", [1, 2, 3])
+def test_fast_world_path_equals_the_composition(shipped, frames, views):
+    gen = torch.Generator().manual_seed(100 * frames + views)
+    b = synth_batch(frames, views=views, seed=frames + views, n=shipped.num_points)
+    mask = _random_mask(frames, views, gen)
+    pts = b.points.clone()
+    pts[~mask] = float("nan")                   # what a missing view holds must not matter
+    with torch.no_grad():
+        fast = shipped.fuse_world(pts, b.R, b.t, mask, return_vertices=frames == 7)
+        ref = _reference(shipped, pts, b.R, b.t, mask, return_vertices=frames == 7)
+    _assert_same(fast, ref)
+
+
+@pytest.mark.parametrize("views", [1, 2, 3])
+def test_fast_camera_input_path_equals_the_composition(shipped, views):
+    b = synth_batch(5, views=views, seed=7, n=shipped.num_points)
+    cam = torch.einsum("bvij,bvnj->bvni", b.R, b.points) + b.t[:, :, None]
+    world = torch.einsum("bvji,bvnj->bvni", b.R, cam - b.t[:, :, None])
+    with torch.no_grad():
+        fast = shipped.fuse(cam, b.R, b.t, b.mask)
+        one = shipped.fuse(cam[0], b.R[0], b.t[0], b.mask[0])          # [V, P, 3] one-frame form
+        ref = _reference(shipped, world, b.R, b.t, b.mask.bool())
+    _assert_same(fast, ref)
+    _assert_same(one, ref[0:1])
+
+
+def test_fast_path_with_the_prior_and_an_untrained_model():
+    m = untrained_model()
+    torch.manual_seed(3)
+    m.prior = torch.nn.Sequential(torch.nn.Flatten(-3), torch.nn.Linear(189, 189), torch.nn.Unflatten(-1, (21, 3, 3)))
+    b = synth_batch(9, views=3, seed=4)
+    mask = _random_mask(9, 3, torch.Generator().manual_seed(5))
+    with torch.no_grad():
+        fast = m.fuse_world(b.points, b.R, b.t, mask, refine=True, return_vertices=True)
+        ref = _reference(m, b.points, b.R, b.t, mask, refine=True, return_vertices=True)
+    _assert_same(fast, ref)
+
+
+def test_fast_path_rejects_a_frame_without_views(shipped):
+    b = synth_batch(2, views=2, n=shipped.num_points)
+    mask = torch.tensor([[True, False], [False, False]])
+    with torch.no_grad(), pytest.raises(ValueError, match="at least one available view"):
+        shipped.fuse_world(b.points, b.R, b.t, mask)
