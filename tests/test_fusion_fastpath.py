@@ -90,3 +90,38 @@ def test_fast_path_rejects_a_frame_without_views(shipped):
     mask = torch.tensor([[True, False], [False, False]])
     with torch.no_grad(), pytest.raises(ValueError, match="at least one available view"):
         shipped.fuse_world(b.points, b.R, b.t, mask)
+
+
+def _rays_reference(origins, points, mask, weights, depth_prior):
+    """``intersect_rays`` written out row by row in float64 numpy (the docstring's sums)."""
+    import numpy as np
+
+    out = []
+    for o, p, m, w in zip(origins.double().numpy(), points.double().numpy(), mask.numpy(), weights.double().numpy()):
+        A, b = np.zeros((3, 3)), np.zeros(3)
+        for ov, pv, wv in zip(o[m], p[m], w[m]):
+            ray = pv - ov
+            d = ray / np.linalg.norm(ray)
+            P, lam = np.eye(3) - np.outer(d, d), depth_prior / (ray @ ray)
+            A += wv * (P + lam * np.outer(d, d))
+            b += wv * (P @ ov + lam * np.outer(d, d) @ pv)
+        out.append(np.linalg.solve(A, b) if m.sum() >= 2 else (w[m, None] * p[m]).sum(0) / w[m].sum())
+    return torch.as_tensor(np.stack(out), dtype=torch.float32)
+
+
+@pytest.mark.parametrize("views", [1, 2, 4])
+def test_root_rays_equal_the_written_out_sums(views):
+    from fusion_model.fusion import FusionModel
+    from fusion_model.root import intersect_rays
+
+    gen = torch.Generator().manual_seed(views)
+    B = 32
+    origins = torch.randn(B, views, 3, generator=gen) * 3
+    points = torch.randn(B, views, 3, generator=gen) * 0.3 + torch.tensor([0.0, 0.0, 1.0])
+    weights = torch.rand(B, views, generator=gen) + 0.1
+    mask = _random_mask(B, views, gen)
+    prior = FusionModel.root_depth_prior
+    expected = _rays_reference(origins, points, mask, weights, prior)
+    o, p = origins.clone(), points.clone()
+    o[~mask], p[~mask] = float("nan"), float("nan")
+    torch.testing.assert_close(intersect_rays(o, p, mask, weights, depth_prior=prior), expected, atol=2e-5, rtol=0)

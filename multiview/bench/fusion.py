@@ -59,8 +59,14 @@ def run(model_path: str = "default", repeats: int = 300, batch: int = 4096, fit_
         fit = _slice(sub, fit_frames)
         t_fit = time_call(lambda: run_iterative(model, fit, steps=fit_steps), 1, warmup=0)
         out["iterative_ms_per_frame"] = float(np.median(t_fit) / fit_frames)
+    # Like for like: both sides batched on the same threads (fusion over `batch` frames, fitting over
+    # `fit_frames`), per-frame wall time. The batch-1 ratio compares a single-frame fusion call on one
+    # thread against batched fitting, which flatters fitting: reported, but not the headline.
     out["speedup_vs_iterative"] = out["iterative_ms_per_frame"] / (1e3 / out["frames_per_s_batched"])
+    out["speedup_vs_iterative_basis"] = (f"batched vs batched: fusion {batch} frames/call, fitting {fit_frames} "
+                                         f"frames/call x {fit_steps} steps, both on {n} threads, ms per frame")
     out["speedup_vs_iterative_batch1"] = out["iterative_ms_per_frame"] / out["ms_per_frame_p50"]
+    out["speedup_vs_iterative_batch1_basis"] = ("fusion at batch 1 on 1 thread (p50) vs fitting batched as above")
     out.update(batch=batch, iterative_steps=fit_steps, views=2, num_points=model.num_points,
                torch=torch.__version__, cpu=platform.processor() or platform.machine())
     return out
