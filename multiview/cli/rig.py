@@ -43,16 +43,16 @@ def _table(summary: dict[str, object]) -> str:
 
 
 def _show(args: argparse.Namespace) -> int:
-    from calib.io import load_rig
+    from calib.io import detect_format, load_rig
 
     rig = load_rig(args.rig, args.fmt)
     summary = rig_summary(rig)
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
-    meta = summary["metadata"]
-    print(f"{args.rig}: {len(rig)} cameras, world origin '{rig.world_origin}'"
-          + (f", read as {meta['source_format']}" if "source_format" in meta else ""))
+    # The format this file was read as, not the one it was first converted from (metadata).
+    fmt = args.fmt or detect_format(args.rig).name
+    print(f"{args.rig}: {len(rig)} cameras, world origin '{rig.world_origin}', read as {fmt}")
     print(_table(summary))
     return 0
 
