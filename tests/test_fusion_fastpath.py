@@ -125,3 +125,14 @@ def test_root_rays_equal_the_written_out_sums(views):
     o, p = origins.clone(), points.clone()
     o[~mask], p[~mask] = float("nan"), float("nan")
     torch.testing.assert_close(intersect_rays(o, p, mask, weights, depth_prior=prior), expected, atol=2e-5, rtol=0)
+
+
+def test_one_frame_call_still_checks_masks_and_values(shipped):
+    b = synth_batch(1, views=2, n=shipped.num_points)
+    with torch.no_grad():
+        with pytest.raises(ValueError, match="at least one available view"):
+            shipped.fuse(b.points, b.R, b.t, torch.tensor([[False, False]]))
+        bad = b.points.clone()
+        bad[0, 0, 3, 1] = float("nan")
+        with pytest.raises(ValueError, match="non-finite"):
+            shipped.fuse(bad, b.R, b.t)
