@@ -136,3 +136,16 @@ def test_one_frame_call_still_checks_masks_and_values(shipped):
         bad[0, 0, 3, 1] = float("nan")
         with pytest.raises(ValueError, match="non-finite"):
             shipped.fuse(bad, b.R, b.t)
+
+
+def test_fast_path_differentiates_through_the_points():
+    m = untrained_model()
+    b = synth_batch(3, views=2, seed=8)
+    pts = b.points.clone().requires_grad_(True)
+    ref_pts = b.points.clone().requires_grad_(True)
+    fast = m.fuse_world(pts, b.R, b.t, b.mask)
+    ref = _reference(m, ref_pts, b.R, b.t, b.mask.bool())
+    _assert_same(fast, ref)
+    fast.joints.sum().backward()
+    ref.joints.sum().backward()
+    torch.testing.assert_close(pts.grad, ref_pts.grad, atol=1e-5, rtol=1e-4)
