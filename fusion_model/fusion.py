@@ -154,18 +154,17 @@ class FusionModel(nn.Module):
         world_to_canon_t = canon_from_world.transpose(-1, -2)[:, None]      # row vectors: x @ C^T
         centres = camera_centres(cam_R, cam_t)
         dirs = torch.matmul(torch.nn.functional.normalize(centroids - centres, dim=-1)[:, :, None], world_to_canon_t)
-        # The network input row [rotated centred points (N x 3), viewing direction] is written in
-        # place (no concatenated copy) and masked in place: at large B these copies cost as much as
-        # the rotation itself. (Out= and in-place ops do not differentiate: autograd takes the copies.)
+        # The network input row [rotated centred points (N x 3), viewing direction], masked in place:
+        # at large B the copies cost as much as the rotation itself. (In place does not
+        # differentiate: autograd takes the plain path.)
         B, V, N, _ = pts.shape
         if torch.is_grad_enabled() and pts.requires_grad:
             points = torch.matmul(pts - centroids[:, :, None], world_to_canon_t)
             x = torch.where(m, torch.cat([points.flatten(2), dirs[:, :, 0]], dim=-1), 0.0)
         else:
-            x = pts.new_empty(B, V, 3 * N + 3)
-            torch.matmul(pts - centroids[:, :, None], world_to_canon_t, out=x[..., :3 * N].view(B, V, N, 3))
-            x[..., 3 * N:] = dirs[:, :, 0]
-            x.masked_fill_(~m, 0.0)
+            # One [V N, 3] x [3, 3] product per frame (a broadcast or out= product loops per view).
+            rotated = torch.bmm((pts - centroids[:, :, None]).view(B, V * N, 3), world_to_canon_t[:, 0])
+            x = torch.cat([rotated.view(B, V, 3 * N), dirs[:, :, 0]], dim=-1).masked_fill_(~m, 0.0)
         feat = net.encoder(x)
         pooled, weights, _ = net.pool(feat, net.confidence(feat)[..., 0], mask)
         go, body_pose, betas = net.decode(pooled, net.evidence(weights))
