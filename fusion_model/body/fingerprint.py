@@ -19,11 +19,19 @@ def body_fingerprint(arrays: BodyArrays, length: int = 16) -> str:
     dtype or the device, but changes with any vertex, face, weight, blend
     shape or the number of betas kept. ``kind``, ``source`` and
     ``description`` are not hashed.
+
+    Float arrays are hashed rounded to ``1e-7`` (0.1 micrometre for vertices): the
+    stand-in is generated on the user's machine, and CPUs whose math libraries
+    differ in the last bit (e.g. AVX-512 vs AVX2 ``exp``) must still get the same
+    fingerprint, so shipped weights keep loading.
     """
-    h = hashlib.sha256(b"mvfuse-body-v1")
+    h = hashlib.sha256(b"mvfuse-body-v2")
     for name in ("v_template", "faces", "J_regressor", "weights", "shapedirs", "posedirs"):
         a = np.ascontiguousarray(getattr(arrays, name))
-        a = a.astype(np.int64 if name == "faces" else np.float64, copy=False)
+        if name == "faces":
+            a = a.astype(np.int64, copy=False)
+        else:
+            a = np.round(a.astype(np.float64, copy=False), 7) + 0.0  # + 0.0 folds -0.0 into 0.0
         h.update(f"{name}:{a.shape}".encode())
         h.update(a.tobytes())
     h.update(repr(arrays.parents).encode())
