@@ -298,8 +298,9 @@ class FusionPipeline:
             mask = torch.as_tensor(det >= 0)
             with torch.no_grad():
                 fused = self.fusion.fuse(torch.as_tensor(pts), self._R, self._t, mask)
-            go = matrix_to_axis_angle(fused.global_orient).float().numpy()
-            bp = matrix_to_axis_angle(fused.body_pose).float().numpy()
+            # One conversion call for all 22 rotations: at live batch sizes the call overhead dominates.
+            aa = matrix_to_axis_angle(torch.cat([fused.global_orient[:, None], fused.body_pose], dim=1)).float().numpy()
+            go, bp = aa[:, 0], aa[:, 1:]
             o = fused.numpy()
             out.append(FusedRows(np.array([f for f, _ in chunk], np.int64), np.full(B, -1, np.int64), go, bp,
                                  o["betas"], o["transl"], o["joints"], o["view_weights"], det))
