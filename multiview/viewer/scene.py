@@ -30,7 +30,8 @@ _HIDDEN = np.zeros((1, 3), np.float32)
 def add_camera_nodes(server: viser.ViserServer, rig: Rig, scale: float = 0.25) -> dict[str, object]:
     """A labelled frustum per camera at its pose (viser takes camera-to-world, OpenCV axes)."""
     handles: dict[str, object] = {}
-    rms = {k[4:]: v for k, v in rig.metadata.items() if k.startswith("rms:")}
+    # `mvfuse calibrate` records each camera's reprojection error as metadata "rms_px.<camera>".
+    rms = {k.removeprefix("rms_px."): v for k, v in rig.metadata.items() if k.startswith("rms_px.")}
     for i, cam in enumerate(rig.cameras):
         wxyz = matrix_to_quat_wxyz(torch.tensor(cam.R.T)).numpy()
         name = f"/cameras/{cam.name}"
