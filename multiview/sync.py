@@ -179,7 +179,7 @@ NOISE_FACTOR = 3.0
 """... and that rise is this many times the curve's step-to-step noise."""
 
 
-def _nearest(sorted_times: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def nearest(sorted_times: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Index of the nearest of ``sorted_times`` to each query, and the distance (seconds)."""
     hi = np.clip(np.searchsorted(sorted_times, queries), 0, sorted_times.size - 1)
     lo = np.maximum(hi - 1, 0)
@@ -248,7 +248,7 @@ def estimate_offsets(
         curve = np.full(steps.size, np.inf)
         counts = np.zeros(steps.size, dtype=np.int64)
         for s, step in enumerate(steps):
-            near, gap = _nearest(ts + step * period, t_ref[picks])
+            near, gap = nearest(ts + step * period, t_ref[picks])
             vals = np.array([_frame_cost(rays[ref][i], rays[name][order[k]])
                              for i, k, g in zip(picks, near, gap) if g <= 0.5 * period])
             vals = vals[np.isfinite(vals)]

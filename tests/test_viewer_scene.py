@@ -8,27 +8,17 @@ import numpy as np
 import pytest
 
 from calib import Camera, Rig
+from calib.simulate import look_at
 from fusion_model.skeleton import BONES
 from multiview.result import Result
 from multiview.viewer import InspectionApp, SceneContent
-
-
-def _look_at(center: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """cam_from_world (R, t) of an OpenCV camera at ``center`` looking at ``target``, world z up."""
-    z = target - center
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0, 0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    return R, -R @ center
 
 
 def _rig() -> Rig:
     K = np.array([[900.0, 0, 640], [0, 900, 360], [0, 0, 1]])
     cams = []
     for i, c in enumerate([np.array([3.0, 0, 1.5]), np.array([0, 3.0, 1.5])]):
-        R, t = _look_at(c, np.array([0, 0, 1.0]))
+        R, t = look_at(c, np.array([0, 0, 1.0]))
         cams.append(Camera(f"cam{i}", 1280, 720, K, np.zeros(5), R, t))
     return Rig(tuple(cams), "floor")
 
@@ -137,3 +127,14 @@ def test_result_camera_missing_from_rig_is_a_clear_error() -> None:
     rig = _rig().subset(["cam0"])
     with pytest.raises(ValueError, match="cam1"):
         SceneContent(_result(), rig)
+
+
+def test_camera_labels_show_the_rms_that_calibrate_records() -> None:
+    rig = _rig()
+    rig = Rig(rig.cameras, rig.world_origin, {"rms_px.cam0": "0.4169"})  # as `mvfuse calibrate rig` writes it
+    a = InspectionApp(SceneContent(None, rig), port=0)
+    try:
+        assert a.scene.handles["/cameras/cam0/label"].text == "cam0  0.42 px"
+        assert a.scene.handles["/cameras/cam1/label"].text == "cam1"
+    finally:
+        a.stop()

@@ -14,6 +14,7 @@ import torch
 
 from calib import Rig
 from multiview.result import Result
+from multiview.sync import nearest
 
 # Stable, distinguishable colours (Okabe-Ito), RGB 0-255: people use them in order,
 # cameras start from the other end so that camera 0 and person 0 differ.
@@ -94,15 +95,6 @@ def root_aligned_mpjpe_mm(pred: np.ndarray, true: np.ndarray) -> float:
     return float(np.linalg.norm((pred - pred[0]) - (true - true[0]), axis=-1).mean() * 1e3)
 
 
-def nearest_frames(times: np.ndarray, query: np.ndarray) -> np.ndarray:
-    """Index into sorted ``times`` of the nearest entry to each of ``query`` (both seconds)."""
-    times = np.asarray(times, np.float64)
-    i = np.clip(np.searchsorted(times, query), 1, max(len(times) - 1, 1))
-    left = times[np.maximum(i - 1, 0)]
-    right = times[np.minimum(i, len(times) - 1)]
-    return np.where(np.abs(query - left) <= np.abs(right - query), i - 1, i).clip(0, len(times) - 1)
-
-
 class SceneContent:
     """Per-frame content of a result, its rig and optionally its capture's inputs and truth.
 
@@ -138,7 +130,7 @@ class SceneContent:
         self._truth_of: dict[int, int] = {}
         self._truth_frame = np.zeros(len(self.times), np.int64)
         if truth is not None:
-            self._truth_frame = nearest_frames(truth.timestamps, self.times)
+            self._truth_frame = nearest(np.asarray(truth.timestamps, np.float64), self.times)[0]
             if result is not None:
                 from multiview.synth_capture import match_people
 

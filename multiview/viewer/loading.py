@@ -8,7 +8,8 @@ import numpy as np
 
 from calib import Rig, load_rig
 from multiview.result import Result, load_result
-from multiview.viewer.content import SceneContent, ViewsFn, body_fn_from_model, nearest_frames
+from multiview.sync import nearest
+from multiview.viewer.content import SceneContent, ViewsFn, body_fn_from_model
 
 MAX_VIEW_POINTS = 1500
 """Input surfaces are thinned to about this many points per detection for drawing."""
@@ -41,8 +42,9 @@ def capture_views_fn(capture, rig: Rig) -> ViewsFn:
         for tr in tracks:
             if tr.num_frames == 0:
                 continue
-            k = int(nearest_frames(tr.timestamps, np.array([t]))[0])
-            if abs(tr.timestamps[k] - t) > 0.5 / fps:
+            pick, gap = nearest(tr.timestamps, np.array([t]))
+            k = int(pick[0])
+            if gap[0] > 0.5 / fps:
                 out[tr.name] = ()
                 continue
             cam = rig[tr.name]
