@@ -154,11 +154,12 @@ class OffsetEstimate:
         frames_used: camera name -> frames that voted at the chosen offset.
         curves: camera name -> ``(offsets [S] s, median cost [S] m)`` over the searched offsets
             (``inf`` where too few frames overlapped).
-        distinct: camera name -> the minimum is a sharp valley: convex, at least ``FIT_STEPS``
-            steps inside the searched range, and the cost ``FIT_STEPS`` frames either side is
-            at least ``SHARPNESS`` times the lowest and ``NOISE_FACTOR`` times the curve's noise
-            above it. People barely moving (a shallow, noisy valley) or a curve falling towards
-            an edge of the range do not identify an offset.
+        distinct: camera name -> the offset is pinned down: at least ``FIT_STEPS`` steps inside
+            the searched range, and redoing the search on resampled frames (``BOOTSTRAP``
+            times) spreads by at most ``MAX_SPREAD_FRAMES`` and almost never lands near 0
+            (:func:`_pinned_down`). People barely moving (a flat, noisy curve), a short
+            recording's chance dip, or a curve falling towards an edge of the range do not
+            identify an offset.
     """
 
     offsets: dict[str, float]
@@ -172,11 +173,61 @@ class OffsetEstimate:
 FIT_STEPS = 4
 """Steps on each side of the lowest cost that the parabola is fitted to."""
 
-SHARPNESS = 1.15
-"""An offset counts when the cost ``FIT_STEPS`` frames either side is this many times the lowest..."""
+BOOTSTRAP = 64
+"""Resamples of the voting frames that judge whether an offset is pinned down..."""
 
-NOISE_FACTOR = 3.0
-"""... and that rise is this many times the curve's step-to-step noise."""
+MAX_SPREAD_FRAMES = 0.5
+"""... which it is when the resampled offsets spread (standard deviation) by at most this many
+frames and fewer than ``MAX_ZERO_SHARE`` of them fall within half a frame of no offset at all."""
+
+MAX_ZERO_SHARE = 0.05
+
+
+def _median_curve(frame_costs: np.ndarray, counts: np.ndarray, min_frames: int) -> np.ndarray:
+    """``[S]`` median cost per step over its voting frames; ``inf`` where fewer than
+    ``min_frames`` (or than half the best-covered step's) voted: a shift that leaves few frames
+    overlapping must not win on a lucky few."""
+    ok = (counts >= min_frames) & (counts >= 0.5 * counts.max(initial=0))
+    curve = np.full(frame_costs.shape[0], np.inf)
+    if ok.any():
+        curve[ok] = np.nanmedian(frame_costs[ok], axis=1)
+    return curve
+
+
+def _vertex(steps: np.ndarray, curve: np.ndarray, b: int) -> float:
+    """Vertex (steps) of a parabola fitted within ``FIT_STEPS`` of the lowest step ``b``: it
+    averages the per-step noise that makes the single lowest step jump by a frame."""
+    win = np.arange(max(b - FIT_STEPS, 0), min(b + FIT_STEPS + 1, steps.size))
+    win = win[np.isfinite(curve[win])]
+    if win.size >= 3:
+        c2, c1, _ = np.polyfit(steps[win].astype(float), curve[win], 2)
+        if c2 > 0:
+            return float(np.clip(-c1 / (2 * c2), steps[win].min(), steps[win].max()))
+    return float(steps[b])
+
+
+def _pinned_down(frame_costs: np.ndarray, steps: np.ndarray, min_frames: int, vertex: float) -> bool:
+    """Whether the voting frames themselves agree on the offset (bootstrap over frames, seeded).
+
+    Resampling the frames and redoing the search must land near the same offset every time and
+    hardly ever near zero. People barely moving give a flat curve whose minimum jumps around;
+    a short recording's median can dip two frames off by chance, and its resamples do not
+    agree; a long one's broad but steady valley does.
+    """
+    rng = np.random.default_rng(0)
+    voters = np.flatnonzero(np.isfinite(frame_costs).any(0))
+    if voters.size < min_frames:
+        return False
+    found = []
+    for _ in range(BOOTSTRAP):
+        sample = frame_costs[:, rng.choice(voters, voters.size)]
+        curve = _median_curve(sample, np.isfinite(sample).sum(1), min_frames)
+        if not np.isfinite(curve).any():
+            return False
+        found.append(_vertex(steps, curve, int(np.argmin(curve))))
+    found = np.asarray(found)
+    return bool(found.std() <= MAX_SPREAD_FRAMES and np.mean(np.abs(found) < 0.5) < MAX_ZERO_SHARE
+                and abs(np.median(found) - vertex) <= MAX_SPREAD_FRAMES)
 
 
 def nearest(sorted_times: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -245,43 +296,26 @@ def estimate_offsets(
             raise SyncError(f"camera '{name}': {len(rays[name])} frames of rays for {t.size} timestamps")
         order = np.argsort(t, kind="stable")
         ts = t[order]
-        curve = np.full(steps.size, np.inf)
-        counts = np.zeros(steps.size, dtype=np.int64)
+        # costs[s, i]: reference frame picks[i] against this camera shifted by steps[s] (nan: no vote).
+        frame_costs = np.full((steps.size, picks.size), np.nan)
         for s, step in enumerate(steps):
             near, gap = nearest(ts + step * period, t_ref[picks])
-            vals = np.array([_frame_cost(rays[ref][i], rays[name][order[k]])
-                             for i, k, g in zip(picks, near, gap) if g <= 0.5 * period])
-            vals = vals[np.isfinite(vals)]
-            counts[s] = len(vals)
-            if len(vals) >= min_frames:
-                curve[s] = float(np.median(vals))
-        curve[counts < 0.5 * counts.max(initial=0)] = np.inf
+            for j, (i, k, g) in enumerate(zip(picks, near, gap)):
+                if g <= 0.5 * period:
+                    frame_costs[s, j] = _frame_cost(rays[ref][i], rays[name][order[k]])
+        frame_costs[~np.isfinite(frame_costs)] = np.nan
+        counts = np.isfinite(frame_costs).sum(1)
+        curve = _median_curve(frame_costs, counts, min_frames)
         curves[name] = (steps * period, curve.copy())
         if not np.isfinite(curve).any():
             offsets[name], costs[name], used[name], distinct[name] = 0.0, float("inf"), 0, False
             continue
         b = int(np.argmin(curve))
-        # Vertex of a parabola fitted to the curve around its minimum: it averages the per-step
-        # noise that makes the single lowest step jump by a frame.
-        win = np.arange(max(b - FIT_STEPS, 0), min(b + FIT_STEPS + 1, steps.size))
-        win = win[np.isfinite(curve[win])]
-        vertex, convex = float(steps[b]), False
-        if win.size >= 3:
-            c2, c1, _ = np.polyfit(steps[win].astype(float), curve[win], 2)
-            convex = bool(c2 > 0)
-            if convex:
-                vertex = float(np.clip(-c1 / (2 * c2), steps[win].min(), steps[win].max()))
+        vertex = _vertex(steps, curve, b)
         offsets[name] = vertex * period
         costs[name], used[name] = float(curve[b]), int(counts[b])
         finite = np.flatnonzero(np.isfinite(curve))
-        # A clean valley: well below the curve's median, convex, and inside the searched range
-        # (a minimum at the edge of the range is a trend, not an offset).
+        # A minimum at the edge of the searched range is a trend, not an offset.
         interior = finite.min() + FIT_STEPS <= b <= finite.max() - FIT_STEPS
-        # Sharp: FIT_STEPS frames either side already cost SHARPNESS times more, and that rise
-        # stands NOISE_FACTOR times above the step-to-step noise of the curve (robust: MAD of
-        # its differences). People barely moving give a shallow valley whose lowest point is noise.
-        noise = 1.4826 * float(np.median(np.abs(np.diff(curve[finite])))) / np.sqrt(2) if finite.size > 2 else np.inf
-        rise = min(curve[b - FIT_STEPS], curve[b + FIT_STEPS]) - curve[b] if interior else 0.0
-        sharp = interior and rise >= (SHARPNESS - 1) * curve[b] and rise >= NOISE_FACTOR * noise
-        distinct[name] = bool(convex and sharp)
+        distinct[name] = bool(interior and _pinned_down(frame_costs, steps, min_frames, vertex))
     return OffsetEstimate(offsets, ref, costs, used, curves, distinct)

@@ -46,11 +46,11 @@ def test_match_frames_rejects_bad_input() -> None:
         match_frames({"a": [0.0, 1.0], "b": []})
 
 
-def _walk_rays(rig, T, lag_frames, rng):
+def _walk_rays(rig, T, lag_frames, rng, speed=1.3):
     """Per camera, per frame rays of one person walking a circle; camera 1 records ``lag`` frames late."""
     t = np.arange(T) / 30.0
     def centre(time):
-        return np.array([0.8 * np.cos(1.3 * time), 0.8 * np.sin(1.3 * time), 1.0])
+        return np.array([0.8 * np.cos(speed * time), 0.8 * np.sin(speed * time), 1.0])
     base = body_points(np.zeros(3))
     out = {}
     for c, cam in enumerate(rig):
@@ -69,3 +69,12 @@ def test_estimate_offsets_finds_a_three_frame_lag() -> None:
     assert est.offsets["cam0"] == 0.0 and est.frames_used["cam1"] >= 10 and est.distinct["cam1"]
     m = match_frames(times, offsets=est.offsets)
     assert m.offsets[1] == pytest.approx(est.offsets["cam1"])
+
+
+def test_a_person_standing_still_gives_no_offset() -> None:
+    # No motion, no evidence: the curve is flat noise (monocular jitter) and the lowest point a
+    # chance; the bootstrap over frames sees it wander and the timestamps are kept.
+    rig = ring_rig(2)
+    times, rays = _walk_rays(rig, 150, lag_frames=3, rng=np.random.default_rng(1), speed=0.0)
+    est = estimate_offsets(times, rays, max_offset_s=0.5)
+    assert not est.distinct["cam1"]
