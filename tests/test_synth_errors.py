@@ -39,7 +39,7 @@ def test_depth_errors_run_along_the_camera_ray():
 
 
 def test_without_errors_views_are_the_true_body():
-    b = synth_batch(8, views=3, pose_deg=0.0, rot_deg=(0.0, 0.0, 0.0), betas_std=0.0, surface_m=0.0,
+    b = synth_batch(8, views=3, pose_deg=0.0, depth_pose_deg=0.0, rot_deg=(0.0, 0.0, 0.0), betas_std=0.0, surface_m=0.0,
                     image_plane_m=0.0, depth_rel=0.0, swap_prob=0.0, miss_prob=0.0)
     torch.testing.assert_close(b.points, b.gt_points[:, None].expand_as(b.points), atol=1e-5, rtol=0)
     # The 2D keypoints are the projections of the joints.
@@ -119,3 +119,45 @@ def test_view_parameters_reproduce_each_views_full_mesh():
     full = body(b.view_global_orient.flatten(0, 1), b.view_body_pose.flatten(0, 1), b.view_betas.flatten(0, 1),
                 b.view_transl.flatten(0, 1)).vertices.unflatten(0, (4, 2))
     torch.testing.assert_close(full[:, :, indices()], b.points, atol=1e-5, rtol=0)
+
+
+def test_depth_ambiguous_pose_errors_barely_move_the_image():
+    # Turning a joint about its depth-ambiguous axis moves its child mostly along the camera ray:
+    # in the image the child moves far less than for the same turn about the other axis across
+    # the bone (the one a second camera at 90 degrees would see as depth).
+    from fusion_model.rotations import axis_angle_to_matrix
+    from fusion_model.skeleton import PARENTS
+    from fusion_model.synth.errors import _CHILD, depth_ambiguous_axes
+
+    _, body = standin()
+    b = synth_batch(16, views=1, seed=5)
+    go, bp, betas = b.global_orient, b.body_pose, b.betas
+    joints = body.joints(go, bp, betas, b.transl)
+    C = -torch.einsum("bcji,bcj->bci", b.R, b.t)                      # [B, 1, 3]
+    axes = depth_ambiguous_axes(go, bp, joints, C)[:, 0]              # [B, 21, 3], parent frames
+
+    def image_motion(j, axis_local):
+        bp2 = bp.clone()
+        bp2[:, j - 1] = axis_angle_to_matrix(np.radians(3.0) * axis_local) @ bp[:, j - 1]
+        moved = body.joints(go, bp2, betas, b.transl)
+        cam = lambda X: torch.einsum("bij,bkj->bki", b.R[:, 0], X) + b.t[:, 0, None]  # noqa: E731
+        uv = lambda X: (torch.einsum("bij,bkj->bki", b.K[:, 0], cam(X))[..., :2] / cam(X)[..., 2:])  # noqa: E731
+        c = _CHILD[j - 1]
+        return (uv(moved)[:, c] - uv(joints)[:, c]).norm(dim=-1), (moved[:, c] - joints[:, c]).norm(dim=-1)
+
+    ratios = []
+    for j in (1, 2, 4, 5, 16, 17, 18, 19):                            # hips, knees, shoulders, elbows
+        a = axes[:, j - 1]
+        # The other axis across the bone, in the same parent frame: bone x a.
+        world = [go]
+        for k in range(1, 22):
+            world.append(world[PARENTS[k]] @ bp[:, k - 1])
+        Rp = world[PARENTS[j]]
+        bone = torch.nn.functional.normalize(joints[:, _CHILD[j - 1]] - joints[:, j], dim=-1)
+        other = torch.nn.functional.normalize(torch.linalg.cross(torch.einsum("bji,bj->bi", Rp, bone), a), dim=-1)
+        px_depth, m_depth = image_motion(j, a)
+        px_other, m_other = image_motion(j, other)
+        torch.testing.assert_close(m_depth, m_other, atol=2e-4, rtol=0)    # the same 3D motion
+        ratios.append(px_depth / px_other)
+    assert float(torch.cat(ratios).median()) < 0.5, torch.cat(ratios)     # measured 0.38 (random axes: ~1)
+    assert torch.all(axes[:, [9, 10, 14]] == 0)                       # feet and head: leaves, no bone below

@@ -7,7 +7,11 @@ Applied per view to the true body parameters, in the view's camera geometry:
 * global rotation error, anisotropic in the camera frame (tilt toward/away from the camera, the
   hardest direction monocularly, is largest), larger when the person faces away;
 * per-joint pose noise, larger for distal joints and for joints on the far side of the body
-  from the camera (self-occluded);
+  from the camera (self-occluded). Most of it is *depth-ambiguous*: each bone turns about the
+  axis perpendicular to itself and to the camera ray, so its far end moves along the ray and its
+  2D projection barely changes. That is the error a monocular network that fits 2D evidence
+  makes (and the one no single-view prior can undo, since both answers are plausible); a second
+  camera at another angle sees it as a 2D displacement. The rest is isotropic;
 * shape noise on the betas, and a small per-vertex surface noise;
 * occasional left/right confusions of the legs (the classic monocular swap) and missed views.
 
@@ -24,7 +28,7 @@ import numpy as np
 import torch
 
 from fusion_model.rotations import axis_angle_to_matrix
-from fusion_model.skeleton import MIRROR, NUM_BODY_JOINTS
+from fusion_model.skeleton import MIRROR, NUM_BODY_JOINTS, PARENTS
 
 # Relative per-joint noise (joints 1..21): distal joints and limbs are harder than the trunk.
 _JOINT_SCALE = np.array([
@@ -33,6 +37,11 @@ _JOINT_SCALE = np.array([
 ], dtype=np.float32)
 
 _LEG_JOINTS = (1, 2, 4, 5, 7, 8, 10, 11)
+
+# The child whose position each body joint's rotation moves (spine3: the neck); -1 for the leaves
+# (feet, head), which have no bone below them to tilt in depth.
+_CHILD = tuple(12 if j == 9 else next((c for c, p in enumerate(PARENTS) if p == j), -1)
+               for j in range(1, 1 + NUM_BODY_JOINTS))
 
 
 @dataclass(frozen=True)
@@ -43,7 +52,8 @@ class ErrorModel:
     image_plane_m: float = 0.012     # std of the pelvis offset across the ray, metres
     rot_deg: tuple[float, float, float] = (4.6, 3.4, 2.2)   # std about camera x, y, z
     back_facing_gain: float = 0.4    # extra rotation/pose error when facing away (x (1 + gain))
-    pose_deg: float = 4.3            # per-joint pose noise std at scale 1 (see _JOINT_SCALE)
+    pose_deg: float = 1.5            # isotropic per-joint pose noise std at scale 1 (see _JOINT_SCALE)
+    depth_pose_deg: float = 3.5      # depth-ambiguous per-joint pose noise std at scale 1
     occlusion_gain: float = 1.0      # extra pose noise for fully self-occluded joints
     betas_std: float = 0.25          # shape noise std per coefficient
     surface_m: float = 0.004         # per-vertex surface noise std, metres
@@ -54,14 +64,17 @@ class ErrorModel:
         """All noise levels times ``s`` (probabilities unchanged): harder or easier data."""
         return replace(self, depth_rel=self.depth_rel * s, image_plane_m=self.image_plane_m * s,
                        rot_deg=tuple(r * s for r in self.rot_deg), pose_deg=self.pose_deg * s,
+                       depth_pose_deg=self.depth_pose_deg * s,
                        betas_std=self.betas_std * s, surface_m=self.surface_m * s)
 
 
 DEFAULT_ERRORS = ErrorModel()
-"""Tuned to SAM 3D Body's 3DPW level (single view: MPJPE about 58 mm, PA-MPJPE about 33 mm)."""
-EMDB_LIKE_ERRORS = DEFAULT_ERRORS.scaled(1.12)
-"""About SAM 3D Body's EMDB level (harder, in-the-wild motion)."""
-NO_ERRORS = ErrorModel(depth_rel=0, image_plane_m=0, rot_deg=(0, 0, 0), pose_deg=0, betas_std=0,
+"""Tuned to SAM 3D Body's 3DPW level (single view: MPJPE about 57 mm, PA-MPJPE about 32 mm)."""
+EMDB_LIKE_ERRORS = replace(DEFAULT_ERRORS.scaled(1.08), pose_deg=DEFAULT_ERRORS.pose_deg * 1.2,
+                           depth_pose_deg=DEFAULT_ERRORS.depth_pose_deg * 1.2)
+"""About SAM 3D Body's EMDB level: harder, in-the-wild motion, so everything 8 % larger and the
+articulated pose 20 % (EMDB's PA-MPJPE is a larger share of its MPJPE than 3DPW's)."""
+NO_ERRORS = ErrorModel(depth_rel=0, image_plane_m=0, rot_deg=(0, 0, 0), pose_deg=0, depth_pose_deg=0, betas_std=0,
                        surface_m=0, swap_prob=0, miss_prob=0)
 
 
@@ -99,6 +112,35 @@ def mirror_pose(body_pose: torch.Tensor, joints: tuple[int, ...] = _LEG_JOINTS) 
     for j in joints:
         out[..., j - 1, :, :] = M @ body_pose[..., MIRROR[j] - 1, :, :] @ M
     return out
+
+
+def depth_ambiguous_axes(global_orient: torch.Tensor, body_pose: torch.Tensor, joints: torch.Tensor,
+                         cam_centres: torch.Tensor) -> torch.Tensor:
+    """Per view and body joint, the rotation axis that moves the joint's bone along the camera ray.
+
+    The axis is ``bone x ray`` (world), normalised, then expressed in the parent joint's frame,
+    where :func:`apply_errors` applies pose noise (``noise @ body_pose``): turning joint ``j`` about
+    it moves its child toward or away from the camera, to first order without moving it in the
+    image. Leaves (feet, head) get a zero axis.
+
+    Args:
+        global_orient: ``[B, 3, 3]`` world root orientation; body_pose: ``[B, 21, 3, 3]``.
+        joints: ``[B, 24, 3]`` world joints; cam_centres: ``[B, C, 3]`` world.
+
+    Returns:
+        ``[B, C, 21, 3]`` unit axes (zero for leaves), parent frames.
+    """
+    world_rot = [global_orient]                                          # joint -> world, by id
+    for j in range(1, 1 + NUM_BODY_JOINTS):
+        world_rot.append(world_rot[PARENTS[j]] @ body_pose[:, j - 1])
+    parent_rot = torch.stack([world_rot[PARENTS[j]] for j in range(1, 1 + NUM_BODY_JOINTS)], dim=1)   # [B, 21, 3, 3]
+    child = torch.as_tensor([max(c, 0) for c in _CHILD])
+    leaf = torch.as_tensor([c < 0 for c in _CHILD])
+    bone = joints[:, child] - joints[:, 1:1 + NUM_BODY_JOINTS]           # [B, 21, 3]
+    ray = joints[:, None, 1:1 + NUM_BODY_JOINTS] - cam_centres[:, :, None]   # [B, C, 21, 3]
+    axis = torch.nn.functional.normalize(torch.linalg.cross(bone[:, None].expand_as(ray), ray), dim=-1)
+    axis = torch.einsum("bjki,bcjk->bcji", parent_rot, axis)             # world -> parent frame: R^T a
+    return axis.masked_fill(leaf[:, None].to(axis.device), 0.0)
 
 
 def apply_errors(
@@ -149,8 +191,11 @@ def apply_errors(
     rel = joints[:, 1:1 + NUM_BODY_JOINTS] - torso[:, None]              # [B, 21, 3]
     behind = (-(rel[:, None] * to_cam[:, :, None]).sum(-1) / 0.15).clamp(0, 1)   # [B, C, 21]
     scale = torch.as_tensor(_JOINT_SCALE, dtype=dt, device=dev)
-    std = np.deg2rad(model.pose_deg) * scale * (1 + model.occlusion_gain * behind) * boost[..., None]
-    noise = axis_angle_to_matrix(randn(B, C, NUM_BODY_JOINTS, 3) * std[..., None] / np.sqrt(3))
+    omega = randn(B, C, NUM_BODY_JOINTS, 3) * (np.deg2rad(model.pose_deg) / np.sqrt(3))
+    if model.depth_pose_deg:
+        omega = omega + randn(B, C, NUM_BODY_JOINTS, 1) * np.deg2rad(model.depth_pose_deg) * \
+            depth_ambiguous_axes(global_orient, body_pose, joints, cam_centres)
+    noise = axis_angle_to_matrix(omega * (scale * (1 + model.occlusion_gain * behind) * boost[..., None])[..., None])
     bp = noise @ body_pose[:, None]
 
     swapped = rand(B, C) < model.swap_prob
