@@ -21,6 +21,8 @@ from fusion_model.body import BodyModel, load_body_arrays
 from fusion_model.fusion import FusionModel
 from fusion_model.network import FusionNet, NetworkConfig
 
+_FIRST_RELEASE = {"rank": 0, "gelu": "none", "ray_view": False}
+
 FORMAT = "mvfuse-fusion"
 VERSION = 1
 DEFAULT = "default"
@@ -132,7 +134,8 @@ def load_fusion_model(
             f"{body.source!r} has fingerprint {body.fingerprint} ({body.kind}, {body.num_vertices} vertices); "
             "use the body model the checkpoint was trained for, or train one for this body ('mvfuse train')")
     try:
-        config = NetworkConfig(**meta["network"])
+        # Checkpoints written before these keys existed: full-rank input layer, exact GELU, no ray view.
+        config = NetworkConfig(**{**_FIRST_RELEASE, **meta["network"]})
     except TypeError as exc:
         raise CheckpointError(f"{js}: key 'network': {exc}") from exc
     tensors = load_file(str(st))

@@ -2,7 +2,7 @@
 
 Per view, the subsampled surface (``[N, 3]`` metres, canonical frame, see
 :mod:`fusion_model.canonical`) is flattened and encoded by one shared MLP
-(``3N -> 512 -> 256``). A confidence head gives one logit per view; a softmax over the
+(``3N -> 512 -> 256``, the first layer optionally of low rank). A confidence head gives one logit per view; a softmax over the
 available views (masked, order-invariant) weights the view features, and their weighted sum is
 decoded to 6D rotations (global orientation in the canonical frame + 21 body joints) and
 shape coefficients. With one available view the weight is exactly 1, so the fused output equals
@@ -35,6 +35,22 @@ class NetworkConfig:
     view_dims: int = 3
     """Per-view inputs besides the points: the camera's viewing direction toward the body, in
     the canonical frame (3), which tells the encoder which side of the body each view sees."""
+    rank: int = 128
+    """Rank of the encoder's input layer (0: full). A surface of ``N`` points varies in far fewer
+    than ``3N`` directions, so ``3N -> rank -> hidden`` loses nothing measurable while reading
+    ``rank / hidden`` as many weights: at batch 1 that product is memory-bound (the full
+    ``3003 x 512`` layer is 6 MB per call)."""
+    ray_view: bool = True
+    """Pool one more row besides the views: the calibrated *ray-fused* surface, each point the
+    least-squares combination of the views' points trusting each view ``1 / k`` times less along
+    its own viewing direction than across it (``k`` learned, starting at 0.3). A monocular
+    surface is wrong mostly in depth, and another camera sees that depth across its own ray;
+    an average cannot use that, and a per-view weight cannot either. The row takes part only
+    when two or more views are available, so one view still gives the single-view path exactly.
+    :attr:`NetworkOutput.view_weights` report the real views' share, renormalised."""
+    gelu: str = "tanh"
+    """GELU variant (``nn.GELU(approximate=...)``): ``"tanh"`` (3x faster than the exact ``"none"`` on
+    CPU at batch 1, where its 4 calls were 20 % of the network's time)."""
 
 
 @dataclass(frozen=True)
@@ -57,22 +73,25 @@ class NetworkOutput:
 
 
 class _Encoder(nn.Module):
-    """``in -> hidden -> feature`` MLP with a linear skip path: ``f = W2 gelu(h) + Ws h``, ``h = W1 x``.
+    """``in -> hidden -> feature`` MLP with a linear skip path: ``f = W2 gelu(h) + Ws h``, ``h = W1 x``
+    (``W1 = A B`` of rank ``rank`` when ``rank > 0``).
 
     The linear path makes the confidence-weighted sum of view features contain the code of the
     confidence-weighted mean surface (so the fusion can always do what naive averaging does, with
     learned weights); the nonlinear path carries what averaging cannot (which parts a view sees).
     """
 
-    def __init__(self, n_in: int, hidden: int, feature: int) -> None:
+    def __init__(self, n_in: int, hidden: int, feature: int, rank: int = 0, gelu: str = "none") -> None:
         super().__init__()
-        self.inp = nn.Linear(n_in, hidden)
+        self.act = nn.GELU(approximate=gelu)
+        self.inp = nn.Linear(n_in, hidden) if rank <= 0 else nn.Sequential(
+            nn.Linear(n_in, rank, bias=False), nn.Linear(rank, hidden))
         self.out = nn.Linear(hidden, feature)
         self.skip = nn.Linear(hidden, feature, bias=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h = self.inp(x)
-        return self.out(torch.nn.functional.gelu(h)) + self.skip(h)
+        return self.out(self.act(h)) + self.skip(h)
 
 
 class FusionNet(nn.Module):
@@ -82,12 +101,12 @@ class FusionNet(nn.Module):
         super().__init__()
         self.config = config
         c = config
-        self.encoder = _Encoder(3 * c.num_points + c.view_dims, c.hidden, c.feature)
-        self.confidence = nn.Sequential(nn.Linear(c.feature, 64), nn.GELU(), nn.Linear(64, 1))
+        self.encoder = _Encoder(3 * c.num_points + c.view_dims, c.hidden, c.feature, c.rank, c.gelu)
+        self.confidence = nn.Sequential(nn.Linear(c.feature, 64), nn.GELU(approximate=c.gelu), nn.Linear(64, 1))
         self.num_out = 6 * (1 + NUM_BODY_JOINTS) + c.num_betas
         self.decoder = nn.Sequential(
-            nn.Linear(c.feature + 1, c.decoder_hidden), nn.GELU(),
-            nn.Linear(c.decoder_hidden, c.decoder_hidden), nn.GELU(),
+            nn.Linear(c.feature + 1, c.decoder_hidden), nn.GELU(approximate=c.gelu),
+            nn.Linear(c.decoder_hidden, c.decoder_hidden), nn.GELU(approximate=c.gelu),
             nn.Linear(c.decoder_hidden, self.num_out),
         )
         # Start at identity rotations and mean shape: the last layer adds a residual to them.
@@ -96,15 +115,12 @@ class FusionNet(nn.Module):
         self.register_buffer("out_bias", bias, persistent=False)
         nn.init.zeros_(self.decoder[-1].weight)
         nn.init.zeros_(self.decoder[-1].bias)
+        if c.ray_view:
+            self.ray_k_logit = nn.Parameter(torch.logit(torch.tensor(0.3)))
 
-    def encode(self, points: torch.Tensor, mask: torch.Tensor | None = None,
-               view_dirs: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``[B, V, N, 3]`` canonical points (+ ``[B, V, 3]`` viewing directions) -> features
-        ``[B, V, F]`` and logits ``[B, V]``.
-
-        With ``mask`` only the available views are encoded (others get zero features): less work
-        when many slots are empty (training batches).
-        """
+    def rows(self, points: torch.Tensor, view_dirs: torch.Tensor | None = None) -> torch.Tensor:
+        """``[B, V, N, 3]`` canonical points (+ ``[B, V, 3]`` viewing directions) -> encoder input
+        rows ``[B, V, 3N + view_dims]``."""
         check_shape(points, ["B", "V", self.config.num_points, 3], "points")
         x = points.flatten(2)
         if self.config.view_dims:
@@ -112,12 +128,66 @@ class FusionNet(nn.Module):
                 view_dirs = points.new_zeros(points.shape[:2] + (self.config.view_dims,))
             check_shape(view_dirs, [points.shape[0], points.shape[1], self.config.view_dims], "view_dirs")
             x = torch.cat([x, view_dirs.to(x.dtype)], dim=-1)
+        return x
+
+    def encode_rows(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Input rows ``[B, R, D]`` -> features ``[B, R, F]`` and confidence logits ``[B, R]``.
+
+        With ``mask`` only the available rows are encoded (others get zero features): less work
+        when many slots are empty (training batches).
+        """
         if mask is None:
             feat = self.encoder(x)
         else:
-            feat = points.new_zeros(points.shape[:2] + (self.config.feature,))
+            feat = x.new_zeros(x.shape[:2] + (self.config.feature,))
             feat[mask] = self.encoder(x[mask])
         return feat, self.confidence(feat)[..., 0]
+
+    def encode(self, points: torch.Tensor, mask: torch.Tensor | None = None,
+               view_dirs: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each view alone: ``[B, V, N, 3]`` canonical points (+ ``[B, V, 3]`` viewing directions)
+        -> features ``[B, V, F]`` and logits ``[B, V]`` (see :meth:`encode_rows`)."""
+        return self.encode_rows(self.rows(points, view_dirs), mask)
+
+    def with_ray_view(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Append the ray-fused row (see :attr:`NetworkConfig.ray_view`) to input rows ``[B, V, D]``.
+
+        Masked rows must be zero (as the canonical input makes them). Returns rows
+        ``[B, V + 1, D]`` and the mask ``[B, V + 1]``, the new row available where at least two
+        views are; without ``ray_view`` the inputs unchanged.
+        """
+        if not self.config.ray_view:
+            return x, mask
+        B, V, _ = x.shape
+        N = self.config.num_points
+        eye = torch.eye(3, dtype=x.dtype, device=x.device)
+        d = x[..., 3 * N:3 * N + 3]
+        shrink = 1 - torch.sigmoid(self.ray_k_logit)
+        # W_v = I - (1 - k) d d^T (0 for a missing view), A = sum_v W_v; the fused point is
+        # A^-1 sum_v W_v x_v, i.e. sum_v x_v (W_v A^-1) in row vectors (both symmetric): one
+        # 3 x 3 product per view instead of per point.
+        W = mask[..., None, None].to(x.dtype) * (eye - shrink * d[..., :, None] * d[..., None, :])   # [B, V, 3, 3]
+        ok = mask.sum(1) >= 2
+        A_inv = torch.linalg.inv(torch.where(ok[:, None, None], W.sum(1), eye))
+        fused = torch.matmul(x[..., :3 * N].view(B, V, N, 3), torch.matmul(W, A_inv[:, None])).sum(1)
+        row = torch.nn.functional.pad(fused.view(B, 1, 3 * N), (0, x.shape[-1] - 3 * N))     # no camera of its own
+        return torch.cat([x, row], dim=1), torch.cat([mask, ok[:, None]], dim=1)
+
+    def fuse_rows(self, x: torch.Tensor, mask: torch.Tensor,
+                  sparse: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Input rows ``[B, V, D]`` (masked rows zero) -> (pooled ``[B, F]``, evidence ``[B]``, view
+        weights ``[B, V]``, per-row features ``[B, V (+1), F]`` (the first ``V`` the views' own),
+        the views' confidence logits ``[B, V]``, ``-inf`` where masked)."""
+        xa, ma = self.with_ray_view(x, mask)
+        feat, logits = self.encode_rows(xa, ma if sparse else None)
+        pooled, weights, _ = self.pool(feat, logits, ma)
+        V = x.shape[1]
+        if weights.shape[1] > V:
+            view_w = weights[:, :V]
+            view_w = view_w / view_w.sum(1, keepdim=True)
+        else:
+            view_w = weights
+        return pooled, self.evidence(weights), view_w, feat, logits[:, :V].masked_fill(~mask, float("-inf"))
 
     def decode(self, feature: torch.Tensor, evidence: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(*, F)`` pooled feature -> (global_orient ``(*, 3, 3)``, body_pose ``(*, 21, 3, 3)``, betas).
@@ -152,9 +222,10 @@ class FusionNet(nn.Module):
     def forward(self, points: torch.Tensor, mask: torch.Tensor, view_dirs: torch.Tensor | None = None) -> NetworkOutput:
         """Fuse ``[B, V, N, 3]`` canonical view surfaces with availability ``mask [B, V]``
         (and the views' ``[B, V, 3]`` canonical viewing directions)."""
-        feat, logits = self.encode(points, view_dirs=view_dirs)
-        pooled, weights, logits = self.pool(feat, logits, mask)
-        go, bp, betas = self.decode(pooled, self.evidence(weights))
+        mask = mask.bool()
+        x = self.rows(points, view_dirs).masked_fill(~mask[..., None], 0.0)
+        pooled, evidence, weights, _, logits = self.fuse_rows(x, mask)
+        go, bp, betas = self.decode(pooled, evidence)
         return NetworkOutput(go, bp, betas, weights, logits)
 
     def forward_views(self, points: torch.Tensor, view_dirs: torch.Tensor | None = None) -> tuple[NetworkOutput, torch.Tensor]:

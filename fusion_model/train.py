@@ -52,14 +52,16 @@ class TrainConfig:
 
     body: str = "standin"
     num_points: int = 1000
+    rank: int = 128
+    ray_view: bool = True
     loss_points: int = 256
     frame: str = "world"
-    steps: int = 3500
+    steps: int = 5000
     batch_size: int = 256
     lr: float = 2e-3
     weight_decay: float = 1e-4
     pool_size: int = 49152
-    refresh_every: int = 0
+    refresh_every: int = 25
     chunk: int = 512
     val_size: int = 512
     val_every: int = 500
@@ -211,9 +213,9 @@ class _Step(nn.Module):
         self.net = net
 
     def forward(self, points: torch.Tensor, mask: torch.Tensor, view_dirs: torch.Tensor):
-        feat, logits = self.net.encode(points, mask, view_dirs)
-        pooled, weights, logits = self.net.pool(feat, logits, mask)
-        return self.net.decode(pooled, self.net.evidence(weights)), self.net.decode(feat), weights, logits
+        # Masked views' rows are zero (the canonical input), as the ray-fused row needs.
+        pooled, evidence, weights, feat, logits = self.net.fuse_rows(self.net.rows(points, view_dirs), mask, sparse=True)
+        return self.net.decode(pooled, evidence), self.net.decode(feat[:, :mask.shape[1]]), weights, logits
 
 
 class Trainer:
@@ -254,7 +256,8 @@ class Trainer:
                                        device=self.device)
         S = min(10, self.arrays.num_betas)
         torch.manual_seed(cfg.seed)                   # reproducible initial weights
-        self.net = FusionNet(NetworkConfig(num_points=len(self.indices), num_betas=S)).to(self.device)
+        self.net = FusionNet(NetworkConfig(num_points=len(self.indices), num_betas=S, rank=cfg.rank,
+                                               ray_view=cfg.ray_view)).to(self.device)
         self.step_module: nn.Module = _Step(self.net)
         if self.world > 1:
             self.step_module = nn.parallel.DistributedDataParallel(

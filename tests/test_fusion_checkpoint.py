@@ -34,8 +34,10 @@ def test_round_trip_gives_identical_outputs(tmp_path):
             for x, y in zip((a.joints, a.betas, a.view_weights, a.body_pose), (c.joints, c.betas, c.view_weights, c.body_pose)):
                 assert torch.equal(x, y)
     # The other spellings of the same checkpoint.
-    assert torch.equal(load_fusion_model(st).net.encoder.inp.weight, loaded.net.encoder.inp.weight)
-    assert torch.equal(load_fusion_model(js.with_suffix("")).net.encoder.inp.weight, loaded.net.encoder.inp.weight)
+    want = loaded.net.state_dict()
+    for other in (load_fusion_model(st), load_fusion_model(js.with_suffix(""))):
+        got = other.net.state_dict()
+        assert got.keys() == want.keys() and all(torch.equal(got[k], want[k]) for k in want)
 
 
 def test_checkpoint_for_another_body_model_is_refused(tmp_path):

@@ -66,3 +66,31 @@ def test_untrained_network_outputs_rotations_and_mean_shape():
     torch.testing.assert_close(out.global_orient, torch.eye(3).expand(3, 3, 3))
     torch.testing.assert_close(out.body_pose @ out.body_pose.transpose(-1, -2), torch.eye(3).expand(3, 21, 3, 3))
     assert torch.all(out.betas == 0)
+
+
+def test_the_ray_fused_row_is_the_per_point_least_squares_solution():
+    import numpy as np
+
+    torch.manual_seed(1)
+    N = 10
+    net = FusionNet(NetworkConfig(num_points=N, hidden=16, feature=8, decoder_hidden=16, rank=4)).double()
+    k = float(torch.sigmoid(net.ray_k_logit.detach()))
+    B, V = 4, 3
+    pts = torch.randn(B, V, N, 3, dtype=torch.float64)
+    dirs = torch.nn.functional.normalize(torch.randn(B, V, 3, dtype=torch.float64), dim=-1)
+    mask = torch.tensor([[True, True, True], [True, False, True], [False, True, False], [True, True, False]])
+    x = torch.cat([pts.flatten(2), dirs], -1).masked_fill(~mask[..., None], 0.0)
+    with torch.no_grad():
+        xa, ma = net.with_ray_view(x, mask)
+    assert xa.shape == (B, V + 1, 3 * N + 3) and ma[:, V].tolist() == [True, True, False, True]
+    for b in range(B):
+        if not ma[b, V]:
+            continue
+        # argmin_x sum_v (x - x_v)^T W_v (x - x_v), W_v = I - (1 - k) d d^T, solved point by point.
+        Ws = [np.eye(3) - (1 - k) * np.outer(d, d) for d in dirs[b].numpy()]
+        for n in range(N):
+            A = sum(W for W, m in zip(Ws, mask[b]) if m)
+            rhs = sum(W @ p for W, p, m in zip(Ws, pts[b, :, n].numpy(), mask[b]) if m)
+            np.testing.assert_allclose(xa[b, V, 3 * n:3 * n + 3].numpy(), np.linalg.solve(A, rhs), atol=1e-10)
+    assert torch.equal(xa[:, V, 3 * N:], torch.zeros(B, 3, dtype=torch.float64))   # no camera of its own
+    assert torch.equal(xa[:, :V], x)

@@ -9,7 +9,7 @@ from dataclasses import asdict, fields
 from multiview.cli import add_subcommand
 
 # Flags that override the config file; names and types come from TrainConfig.
-_FLAGS = ("body", "num_points", "frame", "steps", "batch_size", "lr", "pool_size", "refresh_every", "val_size",
+_FLAGS = ("body", "num_points", "rank", "ray_view", "frame", "steps", "batch_size", "lr", "pool_size", "refresh_every", "val_size",
           "val_every", "seed", "errors_scale", "prior_steps", "threads", "device")
 
 
@@ -30,9 +30,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     defaults = TrainConfig()
     types = {f.name: type(getattr(defaults, f.name)) for f in fields(TrainConfig)}
     for name in _FLAGS:
-        p.add_argument("--" + name.replace("_", "-"), type=types[name], default=None,
+        p.add_argument("--" + name.replace("_", "-"), type=_parse_bool if types[name] is bool else types[name], default=None,
                        help=f"(default {getattr(defaults, name)!r})")
     p.set_defaults(func=run)
+
+
+def _parse_bool(text: str) -> bool:
+    """``true/false``, ``yes/no``, ``on/off``, ``1/0`` (``bool("false")`` would be True)."""
+    value = text.strip().lower()
+    if value in ("true", "yes", "on", "1"):
+        return True
+    if value in ("false", "no", "off", "0"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
 def run(args: argparse.Namespace) -> int:
