@@ -52,6 +52,8 @@ def check_shape(x: Array, spec: Sequence[int | str], name: str = "array") -> Non
 def check_finite(x: Array, name: str = "array") -> None:
     """Raise ``ValueError`` if ``x`` holds NaN or inf, saying how many and where the first is."""
     if isinstance(x, torch.Tensor):
+        if bool(torch.isfinite(x).all()):       # the common case in one reduction (live frames)
+            return
         bad = ~torch.isfinite(x)
         count = int(bad.sum())
         if count:

@@ -53,6 +53,9 @@ class FusionModel(nn.Module):
         arrays = self.body_arrays
         reg = subsample_regressor(arrays, idx)
         self.register_buffer("regressor", torch.as_tensor(reg, dtype=body.dtype), persistent=False)
+        # Pelvis, left and right hip, and the centroid (a mean is a regression row too): one product.
+        reg_c = np.concatenate([reg[:3], np.full((1, len(idx)), 1.0 / len(idx))])
+        self.register_buffer("regressor_c", torch.as_tensor(reg_c, dtype=body.dtype), persistent=False)
         # Rest pelvis as a linear function of the betas (the root does not move under rotation about
         # itself): transl = root - (pelvis0 + pelvis_dirs @ betas), no forward kinematics needed.
         J0 = np.asarray(arrays.J_regressor, dtype=np.float64)[0]
@@ -123,57 +126,74 @@ class FusionModel(nn.Module):
             return_vertices: also pose all vertices (else joints only, faster).
         """
         check_shape(points_world, ["B", "V", "P", 3], "points_world")
-        B, V = points_world.shape[:2]
-        pts = self.subsample(points_world.to(self.body.dtype))
+        return self._fuse(points_world, cam_R, cam_t, mask, in_camera=False, refine=refine,
+                          return_vertices=return_vertices)
+
+    def _fuse(self, points: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor, mask: torch.Tensor | None, *,
+              in_camera: bool, refine: bool, return_vertices: bool) -> FusedBody:
+        """Both entry points: ``points [B, V, P, 3]`` in each view's camera frame or in the world."""
+        B, V = points.shape[:2]
+        pts = self.subsample(points.to(self.body.dtype))
         cam_R = cam_R.to(pts.dtype).expand(B, V, 3, 3)
         cam_t = cam_t.to(pts.dtype).expand(B, V, 3)
         mask = torch.ones(B, V, dtype=torch.bool, device=pts.device) if mask is None else mask.bool()
         check_shape(mask, [B, V], "mask")
-        if self.frame != "world":
-            can = self.canonical(pts, mask, cam_R, cam_t)
-            out = self.net(can.points, mask, can.view_dirs)
-            return self.assemble(out, can, pts, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
-        return self._fuse_world_fast(pts, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
+        if self.frame == "world":
+            return self._fuse_fast(pts, cam_R, cam_t, mask, in_camera=in_camera, refine=refine,
+                                   return_vertices=return_vertices)
+        if in_camera:
+            pts = torch.einsum("bvji,bvnj->bvni", cam_R, pts - cam_t[:, :, None])     # R^T (x_cam - t)
+        can = self.canonical(pts, mask, cam_R, cam_t)
+        out = self.net(can.points, mask, can.view_dirs)
+        return self.assemble(out, can, pts, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
 
-    def _fuse_world_fast(self, pts: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor, mask: torch.Tensor, *,
-                         refine: bool, return_vertices: bool) -> FusedBody:
+    def _fuse_fast(self, pts: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor, mask: torch.Tensor, *,
+                   in_camera: bool, refine: bool, return_vertices: bool) -> FusedBody:
         """:meth:`canonical` + network + :meth:`assemble` for ``frame="world"`` in fewer, larger ops.
 
-        Same maths (``tests/test_fusion_fastpath.py`` checks it against that composition): the
-        pelvis and both hips are regressed once in one product and reused by the canonical frame
-        and the root rays, the view surfaces and viewing directions are rotated and masked as one
-        network input row, and small-batch bookkeeping (shape checks of the pieces) is skipped.
-        Inputs are validated by :meth:`fuse_world`.
+        Same maths (``tests/test_fusion_fastpath.py`` checks it against that composition), in as
+        few tensor ops as it takes, since at batch 1 their count, not their arithmetic, sets the
+        time: the pelvis, both hips and the centroid are regressed in one product and reused by
+        the canonical frame and the root rays; camera-frame surfaces go to the canonical frame
+        in one rotation (``R_cam_from_world`` then the yaw, composed on 3 x 3 matrices) without
+        a world-frame copy; the rotated surfaces and viewing directions form the network input
+        row in place. Inputs are validated by the callers.
         """
         net = self.net
-        m = mask[..., None]                                                  # [B, V, 1]
-        regressed = torch.matmul(self.regressor[:3], pts)                    # [B, V, 3 (pelvis, l/r hip), 3]
-        centroids = pts.mean(dim=2)                                          # [B, V, 3]
-        axis = torch.where(m, regressed[:, :, 1] - regressed[:, :, 2], 0.0).sum(1)
-        canon_from_world = yaw_rotation(-torch.atan2(axis[:, 1], axis[:, 0]))  # [B, 3, 3]
-        world_to_canon_t = canon_from_world.transpose(-1, -2)[:, None]      # row vectors: x @ C^T
-        centres = camera_centres(cam_R, cam_t)
-        dirs = torch.matmul(torch.nn.functional.normalize(centroids - centres, dim=-1)[:, :, None], world_to_canon_t)
-        # The network input row [rotated centred points (N x 3), viewing direction], masked in place:
-        # at large B the copies cost as much as the rotation itself. (In place does not
-        # differentiate: autograd takes the plain path.)
         B, V, N, _ = pts.shape
-        if torch.is_grad_enabled() and pts.requires_grad:
-            points = torch.matmul(pts - centroids[:, :, None], world_to_canon_t)
-            x = torch.where(m, torch.cat([points.flatten(2), dirs[:, :, 0]], dim=-1), 0.0)
+        m = mask[..., None]                                                  # [B, V, 1]
+        regressed = torch.matmul(self.regressor_c, pts)                      # [B, V, 4 (pelvis, l/r hip, centroid), 3]
+        if in_camera:
+            regressed_world = torch.matmul(regressed - cam_t[:, :, None], cam_R)   # row vectors: R^T (x - t)
         else:
-            # One [V N, 3] x [3, 3] product per frame (a broadcast or out= product loops per view).
-            rotated = torch.bmm((pts - centroids[:, :, None]).view(B, V * N, 3), world_to_canon_t[:, 0])
-            x = torch.cat([rotated.view(B, V, 3 * N), dirs[:, :, 0]], dim=-1).masked_fill_(~m, 0.0)
-        feat = net.encoder(x)
-        pooled, weights, _ = net.pool(feat, net.confidence(feat)[..., 0], mask)
-        go, body_pose, betas = net.decode(pooled, net.evidence(weights))
+            regressed_world = regressed
+        axis = torch.where(m, regressed_world[:, :, 1] - regressed_world[:, :, 2], 0.0).sum(1)
+        canon_from_world = yaw_rotation(-torch.atan2(axis[:, 1], axis[:, 0]))  # [B, 3, 3]
+        world_to_canon_t = canon_from_world.transpose(-1, -2)               # row vectors: x @ C^T
+        centres = camera_centres(cam_R, cam_t)
+        centroids = regressed_world[:, :, 3]
+        dirs = torch.bmm(torch.nn.functional.normalize(centroids - centres, dim=-1), world_to_canon_t)
+        to_canon = torch.matmul(cam_R, world_to_canon_t[:, None]) if in_camera else world_to_canon_t[:, None].expand(B, V, 3, 3)
+        centred = pts - regressed[:, :, 3:]
+        if torch.is_grad_enabled() and pts.requires_grad:
+            # In place does not differentiate: autograd takes the plain ops.
+            x = torch.where(m, torch.cat([torch.matmul(centred, to_canon).flatten(2), dirs], dim=-1), 0.0)
+        else:
+            # One [N, 3] x [3, 3] product per view, written straight into the network input row
+            # (a broadcast product loops per view; at large B the copies cost as much as the rotation).
+            x = pts.new_empty(B, V, 3 * N + 3)
+            torch.bmm(centred.reshape(B * V, N, 3), to_canon.reshape(B * V, 3, 3),
+                      out=x[..., :3 * N].view(B * V, N, 3))
+            x[..., 3 * N:] = dirs
+            x.masked_fill_(~m, 0.0)
+        pooled, evidence, weights, _, _ = net.fuse_rows(x, mask)
+        go, body_pose, betas = net.decode(pooled, evidence)
         if refine:
             if self.prior is None:
                 raise ValueError("refine=True: this checkpoint has no pose prior (train one with 'mvfuse train --prior')")
             body_pose = self.prior(body_pose)
-        go_world = world_to_canon_t[:, 0] @ go
-        root = intersect_rays(centres, regressed[:, :, 0], mask, depth_prior=self.root_depth_prior)
+        go_world = world_to_canon_t @ go
+        root = intersect_rays(centres, regressed_world[:, :, 0], mask, depth_prior=self.root_depth_prior)
         transl = root - self.rest_pelvis(betas)
         posed = self.body(go_world, body_pose, betas, transl, return_vertices=return_vertices)
         return FusedBody(go_world, body_pose, betas, transl, weights, posed.joints, posed.vertices)
@@ -216,13 +236,8 @@ class FusionModel(nn.Module):
             mask = None if mask is None else mask.reshape(1, -1)
         check_shape(points_cam, ["B", "V", "P", 3], "points_cam")
         check_finite(points_cam, "points_cam")
-        dt = self.body.dtype
-        pc = points_cam.to(dt)
-        R = cam_R.to(dt).expand(pc.shape[0], pc.shape[1], 3, 3)
-        t = cam_t.to(dt).expand(pc.shape[0], pc.shape[1], 3)
-        pts = self.subsample(pc)
-        world = torch.einsum("bvji,bvnj->bvni", R, pts - t[:, :, None])     # R^T (x_cam - t)
-        return self.fuse_world(world, R, t, mask, refine=refine, return_vertices=return_vertices)
+        return self._fuse(points_cam, cam_R, cam_t, mask, in_camera=True, refine=refine,
+                          return_vertices=return_vertices)
 
     def forward(self, points_cam: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor,
                 mask: torch.Tensor | None = None) -> FusedBody:

@@ -47,26 +47,28 @@ def intersect_rays(
     check_shape(origins, ["B", "V", 3], "origins")
     check_shape(points, list(origins.shape), "points")
     check_shape(mask, list(origins.shape[:2]), "mask")
-    w = mask.to(points.dtype) if weights is None else weights.to(points.dtype) * mask.to(points.dtype)
-    # Masked views may hold anything (NaN included): replace them by a harmless unit ray.
+    # Written in few ops (it runs once per live frame): with P_v + l_v d d^T = I - (1 - l_v) d d^T,
+    #   A = (sum_v w_v) I - sum_v w_v (1 - l_v) d_v d_v^T,   b = sum_v w_v (o_v + d_v (l_v d_v.p_v - d_v.o_v)).
+    w = mask.to(points.dtype) if weights is None else weights.to(points.dtype) * mask
+    # Masked views may hold anything (NaN included): replace them by a harmless ray.
     m3 = mask[..., None]
-    origins = torch.where(m3, origins, torch.zeros_like(origins))
-    points = torch.where(m3, points, origins + torch.tensor([0.0, 0.0, 1.0], dtype=points.dtype, device=points.device))
+    origins = torch.where(m3, origins, 0.0)
+    points = torch.where(m3, points, origins + 1.0)
     ray = points - origins
-    d = torch.nn.functional.normalize(ray, dim=-1)
+    n2 = ray.pow(2).sum(-1, keepdim=True).clamp_min(1e-12)              # [B, V, 1]
+    d = ray * n2.rsqrt()
+    lam = depth_prior / n2
+    wv = w[..., None]
     eye = torch.eye(3, dtype=points.dtype, device=points.device)
-    along = d[..., :, None] * d[..., None, :]
-    proj = eye - along                                               # [B, V, 3, 3]
-    lam = depth_prior / ray.pow(2).sum(-1).clamp_min(1e-12)          # [B, V]
-    A = (w[..., None, None] * (proj + lam[..., None, None] * along)).sum(1)
-    b = (w[..., None, None] * (proj @ origins[..., None] + lam[..., None, None] * along @ points[..., None])).sum(1)[..., 0]
-    fallback = (w[..., None] * points).sum(1) / w.sum(1, keepdim=True).clamp_min(1e-12)
+    A = torch.baddbmm(w.sum(1)[:, None, None] * eye, (d * (wv * (lam - 1))).transpose(1, 2), d)
+    b = (wv * torch.addcmul(origins, d, lam * (d * points).sum(-1, keepdim=True) - (d * origins).sum(-1, keepdim=True))).sum(1)
+    fallback = (wv * points).sum(1) / w.sum(1, keepdim=True).clamp_min(1e-12)
     # Two rays 1 degree apart give a smallest eigenvalue of about 1e-4 * w: well posed.
     ok = mask.sum(1) >= 2
     if depth_prior <= 0:
         # Without the prior, (near-)parallel rays leave A singular: fall back to the mean point.
         # (With it, A is positive definite whenever a view is available.)
         ok = ok & (torch.linalg.eigvalsh(A)[:, 0] > 1e-6 * w.sum(1))
-    A_safe = torch.where(ok[:, None, None], A, eye.expand_as(A))
+    A_safe = torch.where(ok[:, None, None], A, eye)
     X = torch.linalg.solve(A_safe, b[..., None])[..., 0]
     return torch.where(ok[:, None], X, fallback)

@@ -296,10 +296,12 @@ class FusionPipeline:
                     pts[b, c] = sub[c][f, d]
                     det[b, c] = d
             mask = torch.as_tensor(det >= 0)
-            with torch.no_grad():
+            # inference_mode, not no_grad: no version counters, about 10 % less per-op overhead at
+            # live batch sizes (the outputs leave as numpy).
+            with torch.inference_mode():
                 fused = self.fusion.fuse(torch.as_tensor(pts), self._R, self._t, mask)
-            # One conversion call for all 22 rotations: at live batch sizes the call overhead dominates.
-            aa = matrix_to_axis_angle(torch.cat([fused.global_orient[:, None], fused.body_pose], dim=1)).float().numpy()
+                # One conversion call for all 22 rotations: at live batch sizes the call overhead dominates.
+                aa = matrix_to_axis_angle(torch.cat([fused.global_orient[:, None], fused.body_pose], dim=1)).float().numpy()
             go, bp = aa[:, 0], aa[:, 1:]
             o = fused.numpy()
             out.append(FusedRows(np.array([f for f, _ in chunk], np.int64), np.full(B, -1, np.int64), go, bp,

@@ -44,19 +44,19 @@ def run(model_path: str = "default", repeats: int = 300, batch: int = 4096, fit_
         return model.fuse(pts, R1, t1)
 
     out: dict[str, object] = {}
-    with torch.no_grad(), threads(1):
+    with torch.inference_mode(), threads(1):          # as the live pipeline runs it
         lat = time_call(one_frame, repeats, warmup=20)
         net_only = time_call(lambda: model.net(torch.zeros(1, 2, model.num_points, 3), torch.ones(1, 2, dtype=torch.bool)),
                              repeats, warmup=20)
     out.update(ms_per_frame_p50=float(np.percentile(lat, 50)), ms_per_frame_p99=float(np.percentile(lat, 99)),
                network_ms_p50=float(np.percentile(net_only, 50)))
-    with torch.no_grad(), threads(n_threads) as n:
+    with torch.inference_mode(), threads(n_threads) as n:
         b = data.points[:batch], data.R[:batch], data.t[:batch]
         tb = time_call(lambda: model.fuse_world(*b), max(3, repeats // 50), warmup=2)
         out["frames_per_s_batched"] = float(batch / (np.median(tb) / 1e3))
         out["threads"] = n
-        sub = data.select_views([0, 1])
-        fit = _slice(sub, fit_frames)
+    with threads(n_threads):                            # fitting needs autograd
+        fit = _slice(data.select_views([0, 1]), fit_frames)
         t_fit = time_call(lambda: run_iterative(model, fit, steps=fit_steps), 1, warmup=0)
         out["iterative_ms_per_frame"] = float(np.median(t_fit) / fit_frames)
     # Like for like: both sides batched on the same threads (fusion over `batch` frames, fitting over
