@@ -174,19 +174,29 @@ class FusionModel(nn.Module):
         centroids = regressed_world[:, :, 3]
         dirs = torch.bmm(torch.nn.functional.normalize(centroids - centres, dim=-1), world_to_canon_t)
         to_canon = torch.matmul(cam_R, world_to_canon_t[:, None]) if in_camera else world_to_canon_t[:, None].expand(B, V, 3, 3)
-        centred = pts - regressed[:, :, 3:]
         if torch.is_grad_enabled() and pts.requires_grad:
             # In place does not differentiate: autograd takes the plain ops.
+            centred = pts - regressed[:, :, 3:]
             x = torch.where(m, torch.cat([torch.matmul(centred, to_canon).flatten(2), dirs], dim=-1), 0.0)
+            pooled, evidence, weights, _, _ = net.fuse_rows(x, mask)
         else:
-            # One [N, 3] x [3, 3] product per view, written straight into the network input row
-            # (a broadcast product loops per view; at large B the copies cost as much as the rotation).
-            x = pts.new_empty(B, V, 3 * N + 3)
-            torch.bmm(centred.reshape(B * V, N, 3), to_canon.reshape(B * V, 3, 3),
-                      out=x[..., :3 * N].view(B * V, N, 3))
-            x[..., 3 * N:] = dirs
-            x.masked_fill_(~m, 0.0)
-        pooled, evidence, weights, _, _ = net.fuse_rows(x, mask)
+            # The network input built in place, extra (ray-fused) row included: one
+            # [N, 3] x [3, 3] product per view (rotation first, then the rotated centroid
+            # removed), written straight into its row. At large B each pass over the surfaces
+            # costs as much as the rotation itself, so there is no centred copy, no concatenation.
+            E = net.extra_rows
+            x = pts.new_empty(B, V + E, 3 * N + 3)
+            centroid_canon = torch.matmul(regressed[:, :, 3:], to_canon)         # [B, V, 1, 3]
+            for v in range(V):
+                # bmm then subtract: baddbmm with a broadcast offset falls back to a GEMM per frame.
+                torch.bmm(pts[:, v], to_canon[:, v], out=x[:, v, :3 * N].view(B, N, 3)).sub_(centroid_canon[:, v])
+            x[:, :V, 3 * N:] = dirs
+            x[:, :V].masked_fill_(~m, 0.0)
+            rows_mask = mask
+            if E:
+                _, ok = net.ray_row(x[:, :V], mask, out=x[:, V])
+                rows_mask = torch.cat([mask, ok[:, None]], dim=1)
+            pooled, evidence, weights, _, _ = net.pool_rows(x, rows_mask, V)
         go, body_pose, betas = net.decode(pooled, evidence)
         if refine:
             if self.prior is None:

@@ -149,29 +149,49 @@ class FusionNet(nn.Module):
         -> features ``[B, V, F]`` and logits ``[B, V]`` (see :meth:`encode_rows`)."""
         return self.encode_rows(self.rows(points, view_dirs), mask)
 
-    def with_ray_view(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Append the ray-fused row (see :attr:`NetworkConfig.ray_view`) to input rows ``[B, V, D]``.
+    @property
+    def extra_rows(self) -> int:
+        """Rows pooled besides the views: 1 with the ray view, else 0."""
+        return int(self.config.ray_view)
 
-        Masked rows must be zero (as the canonical input makes them). Returns rows
-        ``[B, V + 1, D]`` and the mask ``[B, V + 1]``, the new row available where at least two
-        views are; without ``ray_view`` the inputs unchanged.
+    def ray_row(self, x: torch.Tensor, mask: torch.Tensor, out: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The ray-fused row (see :attr:`NetworkConfig.ray_view`) of input rows ``[B, V, D]``.
+
+        Masked rows must be zero (as the canonical input makes them). Returns the row ``[B, D]``
+        (written into ``out`` when given: the fast path fills a preallocated input in place) and
+        ``[B]`` bool, where it takes part: two or more views available.
         """
-        if not self.config.ray_view:
-            return x, mask
-        B, V, _ = x.shape
+        B, V, D = x.shape
         N = self.config.num_points
         eye = torch.eye(3, dtype=x.dtype, device=x.device)
         d = x[..., 3 * N:3 * N + 3]
         shrink = 1 - torch.sigmoid(self.ray_k_logit)
         # W_v = I - (1 - k) d d^T (0 for a missing view), A = sum_v W_v; the fused point is
         # A^-1 sum_v W_v x_v, i.e. sum_v x_v (W_v A^-1) in row vectors (both symmetric): one
-        # 3 x 3 product per view instead of per point.
+        # 3 x 3 product per view instead of per point, accumulated view by view into the row.
         W = mask[..., None, None].to(x.dtype) * (eye - shrink * d[..., :, None] * d[..., None, :])   # [B, V, 3, 3]
         ok = mask.sum(1) >= 2
-        A_inv = torch.linalg.inv(torch.where(ok[:, None, None], W.sum(1), eye))
-        fused = torch.matmul(x[..., :3 * N].view(B, V, N, 3), torch.matmul(W, A_inv[:, None])).sum(1)
-        row = torch.nn.functional.pad(fused.view(B, 1, 3 * N), (0, x.shape[-1] - 3 * N))     # no camera of its own
-        return torch.cat([x, row], dim=1), torch.cat([mask, ok[:, None]], dim=1)
+        M = torch.matmul(W, torch.linalg.inv(torch.where(ok[:, None, None], W.sum(1), eye))[:, None])
+        pts = x[..., :3 * N].view(B, V, N, 3)
+        if torch.is_grad_enabled() and (M.requires_grad or x.requires_grad):
+            # Training: out= and in-place products do not differentiate.
+            row = torch.nn.functional.pad(torch.matmul(pts, M).sum(1).flatten(1), (0, D - 3 * N))
+            return (row if out is None else out.copy_(row)), ok
+        row = x.new_empty(B, D) if out is None else out
+        fused = row[:, :3 * N].view(B, N, 3)
+        torch.bmm(pts[:, 0], M[:, 0], out=fused)
+        for v in range(1, V):
+            fused.add_(torch.bmm(pts[:, v], M[:, v]))   # (baddbmm_ into a strided row loops per frame)
+        row[:, 3 * N:] = 0.0                                   # no camera of its own
+        return row, ok
+
+    def with_ray_view(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Input rows ``[B, V, D]`` (masked rows zero) with the ray-fused row appended: rows
+        ``[B, V + 1, D]`` and mask ``[B, V + 1]``; without ``ray_view`` the inputs unchanged."""
+        if not self.config.ray_view:
+            return x, mask
+        row, ok = self.ray_row(x, mask)
+        return torch.cat([x, row[:, None]], dim=1), torch.cat([mask, ok[:, None]], dim=1)
 
     def fuse_rows(self, x: torch.Tensor, mask: torch.Tensor,
                   sparse: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -179,9 +199,14 @@ class FusionNet(nn.Module):
         weights ``[B, V]``, per-row features ``[B, V (+1), F]`` (the first ``V`` the views' own),
         the views' confidence logits ``[B, V]``, ``-inf`` where masked)."""
         xa, ma = self.with_ray_view(x, mask)
+        return self.pool_rows(xa, ma, x.shape[1], sparse)
+
+    def pool_rows(self, xa: torch.Tensor, ma: torch.Tensor, V: int,
+                  sparse: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`fuse_rows` after the extra rows are in: ``xa [B, V + extra_rows, D]``, ``ma`` alike."""
+        mask = ma[:, :V]
         feat, logits = self.encode_rows(xa, ma if sparse else None)
         pooled, weights, _ = self.pool(feat, logits, ma)
-        V = x.shape[1]
         if weights.shape[1] > V:
             view_w = weights[:, :V]
             view_w = view_w / view_w.sum(1, keepdim=True)
