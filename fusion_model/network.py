@@ -40,14 +40,16 @@ class NetworkConfig:
     than ``3N`` directions, so ``3N -> rank -> hidden`` loses nothing measurable while reading
     ``rank / hidden`` as many weights: at batch 1 that product is memory-bound (the full
     ``3003 x 512`` layer is 6 MB per call)."""
-    ray_view: bool = True
+    ray_view: bool = False
     """Pool one more row besides the views: the calibrated *ray-fused* surface, each point the
     least-squares combination of the views' points trusting each view ``1 / k`` times less along
     its own viewing direction than across it (``k`` learned, starting at 0.3). A monocular
     surface is wrong mostly in depth, and another camera sees that depth across its own ray;
     an average cannot use that, and a per-view weight cannot either. The row takes part only
     when two or more views are available, so one view still gives the single-view path exactly.
-    :attr:`NetworkOutput.view_weights` report the real views' share, renormalised."""
+    :attr:`NetworkOutput.view_weights` report the real views' share, renormalised. Measured with
+    the default training (docs/fusion_model.md): 3.4 % lower fused MPJPE, 33 % lower batched
+    throughput (one more encoder row per frame), so off by default."""
     gelu: str = "tanh"
     """GELU variant (``nn.GELU(approximate=...)``): ``"tanh"`` (3x faster than the exact ``"none"`` on
     CPU at batch 1, where its 4 calls were 20 % of the network's time)."""

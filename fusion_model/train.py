@@ -53,7 +53,7 @@ class TrainConfig:
     body: str = "standin"
     num_points: int = 1000
     rank: int = 128
-    ray_view: bool = True
+    ray_view: bool = False
     loss_points: int = 256
     frame: str = "world"
     steps: int = 5000

@@ -76,8 +76,9 @@ def test_fast_camera_input_path_equals_the_composition(shipped, views):
     _assert_same(one, ref[0:1])
 
 
-def test_fast_path_with_the_prior_and_an_untrained_model():
-    m = untrained_model()
+@pytest.mark.parametrize("ray_view", [False, True])
+def test_fast_path_with_the_prior_and_an_untrained_model(ray_view):
+    m = untrained_model(ray_view=ray_view)
     torch.manual_seed(3)
     m.prior = torch.nn.Sequential(torch.nn.Flatten(-3), torch.nn.Linear(189, 189), torch.nn.Unflatten(-1, (21, 3, 3)))
     b = synth_batch(9, views=3, seed=4)

@@ -1,5 +1,6 @@
 """Masked-softmax pooling: order invariance, exact single-view equivalence, no leaks from masked views."""
 
+import pytest
 import torch
 from _fusion_helpers import synth_batch, untrained_model
 
@@ -10,8 +11,9 @@ def _fields(f):
     return [f.global_orient, f.body_pose, f.betas, f.transl, f.joints]
 
 
-def test_fusion_is_invariant_to_view_order():
-    m = untrained_model()
+@pytest.mark.parametrize("ray_view", [False, True])
+def test_fusion_is_invariant_to_view_order(ray_view):
+    m = untrained_model(ray_view=ray_view)
     b = synth_batch(6, views=3)
     with torch.no_grad():
         a = m.fuse_world(b.points, b.R, b.t, b.mask)
@@ -23,8 +25,9 @@ def test_fusion_is_invariant_to_view_order():
     torch.testing.assert_close(a.view_weights.sum(1), torch.ones(6))
 
 
-def test_one_view_masked_out_equals_the_single_view_path_exactly():
-    m = untrained_model()
+@pytest.mark.parametrize("ray_view", [False, True])
+def test_one_view_masked_out_equals_the_single_view_path_exactly(ray_view):
+    m = untrained_model(ray_view=ray_view)
     b = synth_batch(6, views=2)
     mask = torch.tensor([[True, False]] * 6)
     pts = b.points.clone()
@@ -73,7 +76,7 @@ def test_the_ray_fused_row_is_the_per_point_least_squares_solution():
 
     torch.manual_seed(1)
     N = 10
-    net = FusionNet(NetworkConfig(num_points=N, hidden=16, feature=8, decoder_hidden=16, rank=4)).double()
+    net = FusionNet(NetworkConfig(num_points=N, hidden=16, feature=8, decoder_hidden=16, rank=4, ray_view=True)).double()
     k = float(torch.sigmoid(net.ray_k_logit.detach()))
     B, V = 4, 3
     pts = torch.randn(B, V, N, 3, dtype=torch.float64)
