@@ -42,7 +42,10 @@ EPILOG = """examples:
 run 'mvfuse COMMAND --help' for each command's options and an example."""
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole parser; with ``command`` (the subcommand being run), the other subcommands whose
+    modules offer ``register_summary`` add only their name and one-line help (``bench``: its
+    benchmark modules import torch, OpenCV and the body model just to declare their flags)."""
     parser = argparse.ArgumentParser(
         prog="mvfuse",
         description="Fuse per-camera SAM 3D Body predictions into one calibrated, world-frame body per person.",
@@ -51,12 +54,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in _COMMANDS:
-        importlib.import_module(f"{__name__}.{name}").register(sub)
+        module = importlib.import_module(f"{__name__}.{name}")
+        if command is not None and command != name and hasattr(module, "register_summary"):
+            module.register_summary(sub)
+        else:
+            module.register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in argv if not a.startswith("-")), "")
+    parser = build_parser(command)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         (getattr(args, "_parser", None) or parser).print_help()

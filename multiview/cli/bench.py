@@ -22,8 +22,16 @@ _BENCHMARKS: tuple[str, ...] = (
 )
 
 
+_SUMMARY = ("bench", "run a benchmark and print its timings", "mvfuse bench body --json")
+
+
+def register_summary(sub: argparse._SubParsersAction) -> None:
+    """Name and help only, for ``mvfuse --help`` and other commands (see ``build_parser``)."""
+    add_subcommand(sub, *_SUMMARY)
+
+
 def register(sub: argparse._SubParsersAction) -> None:
-    p = add_subcommand(sub, "bench", "run a benchmark and print its timings", "mvfuse bench body --json")
+    p = add_subcommand(sub, *_SUMMARY)
     bsub = p.add_subparsers(dest="benchmark", metavar="BENCHMARK")
     for name in _BENCHMARKS:
         importlib.import_module(f"multiview.bench.{name}").register(bsub)

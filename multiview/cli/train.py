@@ -14,7 +14,7 @@ _FLAGS = ("body", "num_points", "rank", "ray_view", "frame", "steps", "batch_siz
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from fusion_model.train import TrainConfig
+    from fusion_model.train_config import TrainConfig
 
     p = add_subcommand(sub, "train", "train fusion-network weights on synthetic multi-view data",
                        "mvfuse train -o runs/default --export fusion_model/weights/default   # the shipped weights")

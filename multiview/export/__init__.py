@@ -8,15 +8,24 @@ See each module for the frame and units it writes.
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from fusion_model.body import BodyModel
-from multiview.export.amass import write_amass as write_amass
-from multiview.export.bvh import write_bvh as write_bvh
-from multiview.export.gltf import write_glb as write_glb
-from multiview.export.tabular import write_csv as write_csv
-from multiview.export.tabular import write_json as write_json
-from multiview.result import Result
+if TYPE_CHECKING:
+    from fusion_model.body import BodyModel
+    from multiview.result import Result
+
+# The writers import torch and the body model: loaded on first use, so that the format list
+# (which `mvfuse --help` needs) costs nothing.
+_WRITERS = {"write_amass": "amass", "write_bvh": "bvh", "write_glb": "gltf", "write_csv": "tabular",
+            "write_json": "tabular"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WRITERS:
+        return getattr(importlib.import_module(f"multiview.export.{_WRITERS[name]}"), name)
+    raise AttributeError(f"module 'multiview.export' has no attribute {name!r}")
 
 FORMATS: dict[str, str] = {"amass": ".npz", "bvh": ".bvh", "csv": ".csv", "json": ".json", "glb": ".glb"}
 """Format name -> file suffix."""
@@ -47,9 +56,9 @@ def export_result(result: Result, fmt: str, out: str | Path, body_model: BodyMod
                 f"the body model given ({body_model.kind}, {body_model.fingerprint}) differs"
             )
     if fmt == "amass":
-        return write_amass(result, out, body_model, frame=frame or "z-up")
+        return __getattr__("write_amass")(result, out, body_model, frame=frame or "z-up")
     if fmt == "bvh":
-        return write_bvh(result, out, body_model, frame=frame or "y-up")
+        return __getattr__("write_bvh")(result, out, body_model, frame=frame or "y-up")
     if fmt == "glb":
-        return write_glb(result, out, body_model)
-    return write_csv(result, out) if fmt == "csv" else write_json(result, out)
+        return __getattr__("write_glb")(result, out, body_model)
+    return __getattr__("write_csv" if fmt == "csv" else "write_json")(result, out)

@@ -1,0 +1,70 @@
+"""``mvfuse train``'s settings: a plain dataclass, read from JSON/TOML and flags.
+
+Kept apart from :mod:`fusion_model.train` (torch, the body model, data synthesis) so that the
+command-line parser can list the flags and their defaults without importing any of it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+
+@dataclass
+class TrainConfig:
+    """Everything ``mvfuse train`` takes (a JSON/TOML file and/or flags)."""
+
+    body: str = "standin"
+    num_points: int = 1000
+    rank: int = 128
+    ray_view: bool = False
+    loss_points: int = 256
+    frame: str = "world"
+    steps: int = 5000
+    batch_size: int = 256
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    pool_size: int = 49152
+    refresh_every: int = 25
+    chunk: int = 512
+    val_size: int = 512
+    val_every: int = 500
+    seed: int = 0
+    view_dropout: float = 0.1
+    errors_scale: float = 1.0
+    w_vertices: float = 1.0
+    w_joints: float = 1.0
+    w_rot: float = 0.3
+    w_betas: float = 0.02
+    w_aux: float = 0.5
+    w_conf: float = 0.02
+    conf_temperature_m: float = 0.03
+    prior_steps: int = 200
+    threads: int = 0
+    device: str = "auto"
+    data: list[str] = field(default_factory=list)
+    amass: list[str] = field(default_factory=list)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "config") -> TrainConfig:
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"{source}: unknown key(s) {unknown}; known: {sorted(names)}")
+        return cls(**d)
+
+
+def load_train_config(path: str | Path) -> TrainConfig:
+    """Read a ``.json`` or ``.toml`` training config."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such training config")
+    if path.suffix == ".toml":
+        import tomllib
+
+        d = tomllib.loads(path.read_text())
+    else:
+        d = json.loads(path.read_text())
+    return TrainConfig.from_dict(d, str(path))
