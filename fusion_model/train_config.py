@@ -68,3 +68,25 @@ def load_train_config(path: str | Path) -> TrainConfig:
     else:
         d = json.loads(path.read_text())
     return TrainConfig.from_dict(d, str(path))
+
+
+FLAG_HELP: dict[str, str] = {
+    "body": "body model: 'standin' or a SMPL-format .pkl/.npz file",
+    "num_points": "vertices subsampled from each view's surface (network input)",
+    "rank": "rank of the encoder's input layer (0: full)",
+    "ray_view": "also pool the ray-fused surface of 2+ views (more accurate, slower; docs/fusion_model.md)",
+    "frame": "'world' (calibrated rigs) or 'camera' (uncalibrated, each view in its own camera frame)",
+    "steps": "optimiser steps",
+    "batch_size": "samples per step",
+    "lr": "peak learning rate of the OneCycle schedule (AdamW)",
+    "pool_size": "synthetic samples kept in memory and drawn from",
+    "refresh_every": "replace one chunk (512) of the pool by fresh samples every this many steps (0: never)",
+    "val_size": "held-out two-view validation samples",
+    "val_every": "validate (and write a checkpoint) every this many steps",
+    "seed": "seed of the data, the initial weights and the batches",
+    "errors_scale": "scale of every monocular error level (1: SAM 3D Body on 3DPW)",
+    "prior_steps": "steps of the optional pose prior trained afterwards (0: none)",
+    "threads": "torch CPU threads (0: torch's default)",
+    "device": "'auto' (CUDA when present), 'cpu' or 'cuda[:N]'",
+}
+"""One line per flag for ``mvfuse train --help``."""

@@ -14,7 +14,7 @@ _FLAGS = ("body", "num_points", "rank", "ray_view", "frame", "steps", "batch_siz
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from fusion_model.train_config import TrainConfig
+    from fusion_model.train_config import FLAG_HELP, TrainConfig
 
     p = add_subcommand(sub, "train", "train fusion-network weights on synthetic multi-view data",
                        "mvfuse train -o runs/default --export fusion_model/weights/default   # the shipped weights")
@@ -30,8 +30,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     defaults = TrainConfig()
     types = {f.name: type(getattr(defaults, f.name)) for f in fields(TrainConfig)}
     for name in _FLAGS:
-        p.add_argument("--" + name.replace("_", "-"), type=_parse_bool if types[name] is bool else types[name], default=None,
-                       help=f"(default {getattr(defaults, name)!r})")
+        is_bool = types[name] is bool
+        p.add_argument("--" + name.replace("_", "-"), type=_parse_bool if is_bool else types[name], default=None,
+                       metavar="true|false" if is_bool else None,
+                       help=f"{FLAG_HELP[name]} (default {getattr(defaults, name)!r})")
     p.set_defaults(func=run)
 
 
