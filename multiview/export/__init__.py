@@ -8,9 +8,10 @@ See each module for the frame and units it writes.
 
 from __future__ import annotations
 
-import importlib
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from fusion_model._lazy import lazy_exports
 
 if TYPE_CHECKING:
     from fusion_model.body import BodyModel
@@ -18,14 +19,10 @@ if TYPE_CHECKING:
 
 # The writers import torch and the body model: loaded on first use, so that the format list
 # (which `mvfuse --help` needs) costs nothing.
-_WRITERS = {"write_amass": "amass", "write_bvh": "bvh", "write_glb": "gltf", "write_csv": "tabular",
-            "write_json": "tabular"}
-
-
-def __getattr__(name: str) -> Any:
-    if name in _WRITERS:
-        return getattr(importlib.import_module(f"multiview.export.{_WRITERS[name]}"), name)
-    raise AttributeError(f"module 'multiview.export' has no attribute {name!r}")
+__getattr__ = lazy_exports(__name__, {
+    "write_amass": "multiview.export.amass", "write_bvh": "multiview.export.bvh", "write_glb": "multiview.export.gltf",
+    "write_csv": "multiview.export.tabular", "write_json": "multiview.export.tabular",
+})
 
 FORMATS: dict[str, str] = {"amass": ".npz", "bvh": ".bvh", "csv": ".csv", "json": ".json", "glb": ".glb"}
 """Format name -> file suffix."""
