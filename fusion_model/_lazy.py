@@ -10,8 +10,9 @@ from typing import Any
 def lazy_exports(package: str, exports: Mapping[str, str]) -> Callable[[str], Any]:
     """A module ``__getattr__`` resolving ``name`` from module ``exports[name]`` when first asked.
 
-    Used by ``fusion_model``, ``multiview``, ``multiview.teleop`` and ``multiview.export`` so that importing a light
-    submodule (or ``mvfuse --help``) does not pay for torch and the body model.
+    Used by ``fusion_model``, ``multiview``, ``multiview.teleop`` and ``multiview.export``, so
+    that importing a light submodule (or ``mvfuse --help``) does not pay for torch and the body
+    model.
     """
     def __getattr__(name: str) -> Any:
         if name in exports:
