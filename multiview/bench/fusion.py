@@ -3,8 +3,8 @@
 Measured in one run on the shipped (or given) checkpoint, 2 views:
 
 * latency at batch 1 on one thread: MHR -> body bridge (restricted to the network's subsample,
-  MHR-sized synthetic triangles) + camera -> canonical frame (through the world rotation) + network + root rays + FK
-  joints (``FusionModel.fuse``);
+  MHR-sized synthetic triangles) + camera -> canonical frame (through the world rotation) +
+  network + root rays + FK joints (``FusionModel.fuse``);
 * batched offline throughput (frames/s) on all threads;
 * iterative multi-view fitting (the ``mvfuse eval`` baseline) per frame, batched, and the speedup.
 """
