@@ -25,3 +25,14 @@ def test_every_help_ends_with_an_example(command: str, capsys: pytest.CaptureFix
     assert exc.value.code == 0
     text = capsys.readouterr().out
     assert "example:" in text and f"mvfuse {command.split()[0]}" in text.split("example:")[-1], text
+
+
+def test_boolean_train_flags_read_true_and_false(capsys: pytest.CaptureFixture[str]) -> None:
+    from multiview.cli import build_parser
+
+    parser = build_parser("train")
+    for text, want in (("true", True), ("False", False), ("1", True), ("off", False)):
+        assert parser.parse_args(["train", "-o", "x", "--ray-view", text]).ray_view is want
+    with pytest.raises(SystemExit):
+        parser.parse_args(["train", "-o", "x", "--ray-view", "maybe"])
+    assert "expected true or false, got 'maybe'" in capsys.readouterr().err
