@@ -50,3 +50,16 @@ def synth_batch(n_frames: int = 16, views: int = 2, seed: int = 0, n: int = 300,
     errors = replace(DEFAULT_ERRORS, **error_overrides)
     gen = SynthGenerator(arrays, indices(n), SynthConfig(errors=errors), seed=seed)
     return gen.batch(n_frames, num_views=views)
+
+
+def run_cli(*argv: str) -> tuple[int, str]:
+    """``mvfuse ARGV...`` in this process: (exit code, what it printed)."""
+    import contextlib
+    import io
+
+    from multiview.cli import main
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        rc = main(list(argv))
+    return rc, out.getvalue()

@@ -6,10 +6,9 @@ import io
 import numpy as np
 import pytest
 import torch
-from _fusion_helpers import SHARED, standin, synth_batch, untrained_model
+from _fusion_helpers import SHARED, run_cli, standin, synth_batch, untrained_model
 
 from fusion_model.checkpoint import WEIGHTS_DIR, save_checkpoint
-from multiview.cli import main
 from multiview.predictions import View, save_prediction
 
 
@@ -28,18 +27,12 @@ def _prediction_file(path, n=3, seed=0):
     return joints.numpy(), R.numpy(), t.numpy()
 
 
-def _cli(*argv):
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        rc = main(list(argv))
-    return rc, out.getvalue()
-
 
 def test_convert_writes_camera_frame_parameters_consistent_with_the_body_model(tmp_path):
     (tmp_path / "m").mkdir()
     save_checkpoint(tmp_path / "m", untrained_model())
     _prediction_file(tmp_path / "pred.pkl")
-    rc, out = _cli("convert", str(tmp_path / "pred.pkl"), "--model", str(tmp_path / "m"), "-o", str(tmp_path / "o.npz"),
+    rc, out = run_cli("convert", str(tmp_path / "pred.pkl"), "--model", str(tmp_path / "m"), "-o", str(tmp_path / "o.npz"),
                    "--vertices")
     assert rc == 0 and "3 bodies" in out
     z = np.load(tmp_path / "o.npz")
@@ -58,11 +51,9 @@ def test_convert_needs_a_bridge_for_mhr_meshes(tmp_path):
     mhr = SHARED / "mhr" / "img_subj00.npz"
     if not mhr.exists():
         pytest.skip(f"{mhr} absent (reference data beside the repository)")
-    import contextlib as cl
-
     err = io.StringIO()
-    with cl.redirect_stderr(err):
-        rc, _ = _cli("convert", str(mhr), "--model", str(tmp_path / "m"), "-o", str(tmp_path / "o.npz"))
+    with contextlib.redirect_stderr(err):
+        rc, _ = run_cli("convert", str(mhr), "--model", str(tmp_path / "m"), "-o", str(tmp_path / "o.npz"))
     assert rc == 1 and "--mhr-mapping" in err.getvalue()
 
 

@@ -1,30 +1,21 @@
 """Evaluation: JSON schema of ``mvfuse eval``, metric definitions, and the shipped default's accuracy."""
 
-import contextlib
-import io
 import json
 
 import pytest
 import torch
-from _fusion_helpers import untrained_model
+from _fusion_helpers import run_cli, untrained_model
 
 from fusion_model.checkpoint import WEIGHTS_DIR, save_checkpoint
 from fusion_model.metrics import mpjpe, pa_mpjpe, procrustes_align
-from multiview.cli import main
 
 KEYS = {"mpjpe_mm", "pa_mpjpe_mm", "pve_mm", "root_err_mm", "orient_err_deg", "ms_per_frame"}
 
 
-def _run_cli(*argv):
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        rc = main(list(argv))
-    return rc, out.getvalue()
-
 
 def test_eval_json_schema_on_a_tiny_run(tmp_path):
     save_checkpoint(tmp_path, untrained_model())
-    rc, out = _run_cli("eval", "--model", str(tmp_path), "--frames", "6", "--iterative-steps", "3", "--seed", "4", "--json")
+    rc, out = run_cli("eval", "--model", str(tmp_path), "--frames", "6", "--iterative-steps", "3", "--seed", "4", "--json")
     assert rc == 0
     r = json.loads(out)                                   # exactly one JSON object
     assert (r["views"], r["frames"], r["seed"]) == (2, 6, 4)
