@@ -40,6 +40,7 @@ from fusion_model.synth.motions import make_motion
 from fusion_model.synth.rigs import random_rig
 from multiview.capture import CameraTrack, write_capture
 from multiview.result import Result
+from multiview.sync import nearest
 
 SCENARIOS = ("spread", "crossing")
 KINDS = ("walk", "wave", "squat", "reach", "arm_raise", "lunge", "bend", "wide_stance")
@@ -354,7 +355,7 @@ def match_people(result: Result, truth: Result) -> dict[int, int]:
     from scipy.optimize import linear_sum_assignment
 
     times = result.timestamps
-    k = np.clip(np.searchsorted(truth.timestamps, times - 0.5 / max(truth.fps, 1e-9)), 0, truth.num_frames - 1)
+    k = nearest(truth.timestamps, times)[0]
     cost = np.full((result.num_people, truth.num_people), 1e6)
     for p in range(result.num_people):
         v = result.valid[p]
@@ -372,7 +373,7 @@ def result_accuracy(result: Result, truth: Result) -> Accuracy:
     person-frame is compared with the true person nearest to its root. Identity errors are
     not accuracy errors here: :func:`match_people` checks identities.
     """
-    k = np.clip(np.rint((result.timestamps - truth.timestamps[0]) * truth.fps).astype(np.int64), 0, truth.num_frames - 1)
+    k = nearest(truth.timestamps, result.timestamps)[0]
     p, t = np.nonzero(result.valid & ~result.filled)
     d = np.linalg.norm(result.joints[p, t, None, 0] - truth.joints[:, k[t], 0].transpose(1, 0, 2), axis=-1)
     q = np.argmin(d, axis=1) if len(p) else np.zeros(0, np.int64)
