@@ -28,25 +28,20 @@ Array = Any  # torch.Tensor | np.ndarray
 def check_shape(x: Array, spec: Sequence[int | str], name: str = "array") -> None:
     """Raise ``ValueError`` unless ``x.shape`` matches ``spec`` (see module doc)."""
     shape = tuple(x.shape)
-    spec = list(spec)
+    tail = spec[1:] if spec and spec[0] == "*" else spec
+    if len(shape) < len(tail) or (tail is spec and len(shape) != len(spec)):
+        _shape_error(shape, spec, name)
+    named: dict[str, int] = {}
+    for s, n in zip(tail, shape[len(shape) - len(tail):]):
+        # The message is built only on failure: this runs on every live frame.
+        if (s != n) if isinstance(s, int) else (named.setdefault(s, n) != n):
+            _shape_error(shape, spec, name, None if isinstance(s, int) else s)
+
+
+def _shape_error(shape: tuple[int, ...], spec: Sequence[int | str], name: str, differs: str | None = None) -> None:
     want = "[" + ", ".join(str(s) for s in spec) + "]"
     got = "[" + ", ".join(str(s) for s in shape) + "]"
-    if spec and spec[0] == "*":
-        tail = spec[1:]
-        if len(shape) < len(tail):
-            raise ValueError(f"{name}: expected shape {want}, got {got}")
-        shape = shape[len(shape) - len(tail):]
-        spec = tail
-    if len(shape) != len(spec):
-        raise ValueError(f"{name}: expected shape {want}, got {got}")
-    named: dict[str, int] = {}
-    for s, n in zip(spec, shape):
-        if isinstance(s, int):
-            if s != n:
-                raise ValueError(f"{name}: expected shape {want}, got {got}")
-        else:
-            if named.setdefault(s, n) != n:
-                raise ValueError(f"{name}: expected shape {want}, got {got} ('{s}' differs)")
+    raise ValueError(f"{name}: expected shape {want}, got {got}" + (f" ('{differs}' differs)" if differs else ""))
 
 
 def check_finite(x: Array, name: str = "array") -> None:
