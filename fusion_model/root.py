@@ -47,28 +47,38 @@ def intersect_rays(
     check_shape(origins, ["B", "V", 3], "origins")
     check_shape(points, list(origins.shape), "points")
     check_shape(mask, list(origins.shape[:2]), "mask")
-    # Written in few ops (it runs once per live frame): with P_v + l_v d d^T = I - (1 - l_v) d d^T,
+    # Written in few, cheap ops (it runs once per live frame; masked_fill, not where() with a
+    # Python scalar, which costs a tensor conversion per call): with
+    # P_v + l_v d d^T = I - (1 - l_v) d d^T,
     #   A = (sum_v w_v) I - sum_v w_v (1 - l_v) d_v d_v^T,   b = sum_v w_v (o_v + d_v (l_v d_v.p_v - d_v.o_v)).
     w = mask.to(points.dtype) if weights is None else weights.to(points.dtype) * mask
-    # Masked views may hold anything (NaN included): replace them by a harmless ray.
-    m3 = mask[..., None]
-    origins = torch.where(m3, origins, 0.0)
-    points = torch.where(m3, points, origins + 1.0)
+    # Masked views may hold anything (NaN included): zero them; a zero ray has a zero direction.
+    gone = ~mask[..., None]
+    origins = origins.masked_fill(gone, 0.0)
+    points = points.masked_fill(gone, 0.0)
     ray = points - origins
     n2 = ray.pow(2).sum(-1, keepdim=True).clamp_min(1e-12)              # [B, V, 1]
     d = ray * n2.rsqrt()
     lam = depth_prior / n2
     wv = w[..., None]
-    eye = torch.eye(3, dtype=points.dtype, device=points.device)
-    A = torch.baddbmm(w.sum(1)[:, None, None] * eye, (d * (wv * (lam - 1))).transpose(1, 2), d)
+    w_sum = w.sum(1)
+    eye = _eye(points)
+    A = torch.baddbmm(w_sum[:, None, None] * eye, (d * (wv * (lam - 1))).transpose(1, 2), d)
     b = (wv * torch.addcmul(origins, d, lam * (d * points).sum(-1, keepdim=True) - (d * origins).sum(-1, keepdim=True))).sum(1)
-    fallback = (wv * points).sum(1) / w.sum(1, keepdim=True).clamp_min(1e-12)
+    fallback = (wv * points).sum(1) / w_sum.clamp_min(1e-12)[:, None]
     # Two rays 1 degree apart give a smallest eigenvalue of about 1e-4 * w: well posed.
     ok = mask.sum(1) >= 2
     if depth_prior <= 0:
         # Without the prior, (near-)parallel rays leave A singular: fall back to the mean point.
         # (With it, A is positive definite whenever a view is available.)
-        ok = ok & (torch.linalg.eigvalsh(A)[:, 0] > 1e-6 * w.sum(1))
+        ok = ok & (torch.linalg.eigvalsh(A)[:, 0] > 1e-6 * w_sum)
     A_safe = torch.where(ok[:, None, None], A, eye)
     X = torch.linalg.solve(A_safe, b[..., None])[..., 0]
     return torch.where(ok[:, None], X, fallback)
+
+
+def _eye(like: torch.Tensor) -> torch.Tensor:
+    """``eye(3)`` in ``like``'s dtype and device (cached)."""
+    from fusion_model.body.lbs import _constants
+
+    return _constants(like.dtype, like.device)[0]
