@@ -167,7 +167,7 @@ class FusionModel(nn.Module):
             regressed_world = torch.matmul(regressed - cam_t[:, :, None], cam_R)   # row vectors: R^T (x - t)
         else:
             regressed_world = regressed
-        axis = torch.where(m, regressed_world[:, :, 1] - regressed_world[:, :, 2], 0.0).sum(1)
+        axis = (regressed_world[:, :, 1] - regressed_world[:, :, 2]).masked_fill(~m, 0.0).sum(1)
         canon_from_world = yaw_rotation(-torch.atan2(axis[:, 1], axis[:, 0]))  # [B, 3, 3]
         world_to_canon_t = canon_from_world.transpose(-1, -2)               # row vectors: x @ C^T
         centres = camera_centres(cam_R, cam_t)

@@ -268,7 +268,7 @@ class FusionNet(nn.Module):
         weights = torch.softmax(logits, dim=1)
         f = feat.unflatten(-1, (weights.shape[-1], -1)) if grouped else feat
         # where(), not a product: a masked view's features (maybe garbage) never reach the sum.
-        contrib = torch.where(m[..., None], weights[..., None] * f, torch.zeros_like(f))
+        contrib = (weights[..., None] * f).masked_fill(~m[..., None], 0.0)
         return contrib.sum(1).flatten(1), weights, logits
 
     def forward(self, points: torch.Tensor, mask: torch.Tensor, view_dirs: torch.Tensor | None = None) -> NetworkOutput:

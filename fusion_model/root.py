@@ -15,7 +15,7 @@ from fusion_model._checks import check_shape
 
 def camera_centres(cam_R: torch.Tensor, cam_t: torch.Tensor) -> torch.Tensor:
     """``(*, 3, 3)`` ``R_cam_from_world`` and ``(*, 3)`` ``t`` -> ``(*, 3)`` centres ``-R^T t``, world."""
-    return -torch.einsum("...ji,...j->...i", cam_R, cam_t)
+    return -(cam_t.unsqueeze(-2) @ cam_R).squeeze(-2)
 
 
 def intersect_rays(
