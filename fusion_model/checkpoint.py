@@ -21,7 +21,7 @@ from fusion_model.body import BodyModel, load_body_arrays
 from fusion_model.fusion import FusionModel
 from fusion_model.network import FusionNet, NetworkConfig
 
-_FIRST_RELEASE = {"rank": 0, "gelu": "none", "ray_view": False, "parts": 1}
+_FIRST_RELEASE = {"rank": 0, "gelu": "none", "ray_view": False}
 
 FORMAT = "mvfuse-fusion"
 VERSION = 1

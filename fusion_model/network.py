@@ -50,13 +50,6 @@ class NetworkConfig:
     :attr:`NetworkOutput.view_weights` report the real views' share, renormalised. Measured with
     the default training (docs/fusion_model.md): 3.4 % lower fused MPJPE, 33 % lower batched
     throughput (one more encoder row per frame), so off by default."""
-    parts: int = 1
-    """Pool the view features in this many equal groups of channels, each with its own softmax
-    weights over the views (the confidence head gives one logit per group and view). A view sees
-    some body parts well and others hardly at all (the far side of the body, self-occlusion): one
-    weight per view must trust all of a view or none of it, while per-group weights let the
-    encoder route, say, the left arm's code through the view that sees the left arm. ``feature``
-    must be a multiple of it. 1: one weight per view (the first releases)."""
     gelu: str = "tanh"
     """GELU variant (``nn.GELU(approximate=...)``): ``"tanh"`` (3x faster than the exact ``"none"`` on
     CPU at batch 1, where its 4 calls were 20 % of the network's time)."""
@@ -111,9 +104,7 @@ class FusionNet(nn.Module):
         self.config = config
         c = config
         self.encoder = _Encoder(3 * c.num_points + c.view_dims, c.hidden, c.feature, c.rank, c.gelu)
-        if c.parts < 1 or c.feature % c.parts:
-            raise ValueError(f"parts: expected a divisor of feature={c.feature}, got {c.parts}")
-        self.confidence = nn.Sequential(nn.Linear(c.feature, 64), nn.GELU(approximate=c.gelu), nn.Linear(64, c.parts))
+        self.confidence = nn.Sequential(nn.Linear(c.feature, 64), nn.GELU(approximate=c.gelu), nn.Linear(64, 1))
         self.num_out = 6 * (1 + NUM_BODY_JOINTS) + c.num_betas
         self.decoder = nn.Sequential(
             nn.Linear(c.feature + 1, c.decoder_hidden), nn.GELU(approximate=c.gelu),
@@ -142,8 +133,7 @@ class FusionNet(nn.Module):
         return x
 
     def encode_rows(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Input rows ``[B, R, D]`` -> features ``[B, R, F]`` and confidence logits ``[B, R]``
-        (``[B, R, parts]`` with :attr:`NetworkConfig.parts` > 1).
+        """Input rows ``[B, R, D]`` -> features ``[B, R, F]`` and confidence logits ``[B, R]``.
 
         With ``mask`` only the available rows are encoded (others get zero features): less work
         when many slots are empty (training batches).
@@ -153,8 +143,7 @@ class FusionNet(nn.Module):
         else:
             feat = x.new_zeros(x.shape[:2] + (self.config.feature,))
             feat[mask] = self.encoder(x[mask])
-        logits = self.confidence(feat)
-        return feat, (logits[..., 0] if self.config.parts == 1 else logits)
+        return feat, self.confidence(feat)[..., 0]
 
     def encode(self, points: torch.Tensor, mask: torch.Tensor | None = None,
                view_dirs: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -209,9 +198,8 @@ class FusionNet(nn.Module):
     def fuse_rows(self, x: torch.Tensor, mask: torch.Tensor,
                   sparse: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Input rows ``[B, V, D]`` (masked rows zero) -> (pooled ``[B, F]``, evidence ``[B]``, view
-        weights ``[B, V]`` (the mean over channel groups), per-row features ``[B, V (+1), F]`` (the
-        first ``V`` the views' own), the views' confidence logits ``[B, V]`` (``[B, V, parts]``),
-        ``-inf`` where masked)."""
+        weights ``[B, V]``, per-row features ``[B, V (+1), F]`` (the first ``V`` the views' own),
+        the views' confidence logits ``[B, V]``, ``-inf`` where masked)."""
         xa, ma = self.with_ray_view(x, mask)
         return self.pool_rows(xa, ma, x.shape[1], sparse)
 
@@ -221,18 +209,12 @@ class FusionNet(nn.Module):
         mask = ma[:, :V]
         feat, logits = self.encode_rows(xa, ma if sparse else None)
         pooled, weights, _ = self.pool(feat, logits, ma)
-        evidence = self.evidence(weights)
-        if weights.dim() == 3:
-            weights = weights.mean(-1)
-            mask_l = mask[..., None]
-        else:
-            mask_l = mask
         if weights.shape[1] > V:
             view_w = weights[:, :V]
             view_w = view_w / view_w.sum(1, keepdim=True)
         else:
             view_w = weights
-        return pooled, evidence, view_w, feat, logits[:, :V].masked_fill(~mask_l, float("-inf"))
+        return pooled, self.evidence(weights), view_w, feat, logits[:, :V].masked_fill(~mask, float("-inf"))
 
     def decode(self, feature: torch.Tensor, evidence: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(*, F)`` pooled feature -> (global_orient ``(*, 3, 3)``, body_pose ``(*, 21, 3, 3)``, betas).
@@ -249,27 +231,20 @@ class FusionNet(nn.Module):
 
     @staticmethod
     def evidence(weights: torch.Tensor) -> torch.Tensor:
-        """Effective number of pooled views, ``1 / sum(w^2)``, ``[B]`` (exactly 1 for one view), of
-        weights ``[B, V]`` or ``[B, V, P]`` (then the mean over the ``P`` groups)."""
-        e = 1.0 / weights.pow(2).sum(1)
-        return e if e.dim() == 1 else e.mean(-1)
+        """Effective number of pooled views, ``1 / sum(w^2)``, ``[B]`` (exactly 1 for one view)."""
+        return 1.0 / weights.pow(2).sum(-1)
 
     @staticmethod
     def pool(feat: torch.Tensor, logits: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Masked softmax pooling over the views of ``feat [B, V, F]``: (pooled ``[B, F]``, weights,
-        masked logits), the last two shaped like ``logits``: ``[B, V]`` (one weight per view) or
-        ``[B, V, P]`` (one per view and group of ``F / P`` channels)."""
+        """Masked softmax pooling: (pooled ``[B, F]``, weights ``[B, V]``, masked logits ``[B, V]``)."""
         mask = mask.bool()
         if not bool(mask.any(dim=1).all()):
             raise ValueError("view mask: every row needs at least one available view")
-        grouped = logits.dim() == 3
-        m = mask[..., None] if grouped else mask
-        logits = logits.masked_fill(~m, float("-inf"))
+        logits = logits.masked_fill(~mask, float("-inf"))
         weights = torch.softmax(logits, dim=1)
-        f = feat.unflatten(-1, (weights.shape[-1], -1)) if grouped else feat
-        # where(), not a product: a masked view's features (maybe garbage) never reach the sum.
-        contrib = (weights[..., None] * f).masked_fill(~m[..., None], 0.0)
-        return contrib.sum(1).flatten(1), weights, logits
+        # masked_fill, not a product: a masked view's features (maybe garbage) never reach the sum.
+        contrib = (weights[..., None] * feat).masked_fill(~mask[..., None], 0.0)
+        return contrib.sum(1), weights, logits
 
     def forward(self, points: torch.Tensor, mask: torch.Tensor, view_dirs: torch.Tensor | None = None) -> NetworkOutput:
         """Fuse ``[B, V, N, 3]`` canonical view surfaces with availability ``mask [B, V]``

@@ -200,7 +200,7 @@ class Trainer:
         S = min(10, self.arrays.num_betas)
         torch.manual_seed(cfg.seed)                   # reproducible initial weights
         self.net = FusionNet(NetworkConfig(num_points=len(self.indices), num_betas=S, rank=cfg.rank,
-                                               ray_view=cfg.ray_view, parts=cfg.parts)).to(self.device)
+                                               ray_view=cfg.ray_view)).to(self.device)
         self.step_module: nn.Module = _Step(self.net)
         if self.world > 1:
             self.step_module = nn.parallel.DistributedDataParallel(
@@ -300,9 +300,7 @@ class Trainer:
         l_aux = ((v_err + cfg.w_rot * v_rot + cfg.w_betas * v_b) * m).sum() / m.sum()
         # Confidence: the weights should follow the views' own errors (lower error, more weight).
         target = torch.softmax((-v_err.detach() / cfg.conf_temperature_m).masked_fill(~mask, float("-inf")), dim=1)
-        # With channel groups, their mean logit per view follows the errors; each group is free to
-        # deviate from it wherever the fused losses reward routing a part through another view.
-        logw = torch.log_softmax(logits.mean(-1) if logits.dim() == 3 else logits, dim=1)
+        logw = torch.log_softmax(logits, dim=1)
         l_c = -torch.where(mask, target * logw, torch.zeros_like(logw)).sum(1).mean()
         multi = mask.sum(1) > 1
         l_c = l_c * multi.float().mean()

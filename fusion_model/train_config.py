@@ -20,7 +20,6 @@ class TrainConfig:
     num_points: int = 1000
     rank: int = 128
     ray_view: bool = False
-    parts: int = 1
     loss_points: int = 256
     frame: str = "world"
     steps: int = 5000
@@ -75,7 +74,6 @@ FLAG_HELP: dict[str, str] = {
     "body": "body model: 'standin' or a SMPL-format .pkl/.npz file",
     "num_points": "vertices subsampled from each view's surface (network input)",
     "rank": "rank of the encoder's input layer (0: full)",
-    "parts": "channel groups of the view features, each pooled with its own view weights (1: one weight per view)",
     "ray_view": "also pool the ray-fused surface of 2+ views (more accurate, slower; docs/fusion_model.md)",
     "frame": "'world' (calibrated rigs) or 'camera' (uncalibrated, each view in its own camera frame)",
     "steps": "optimiser steps",

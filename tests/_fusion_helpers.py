@@ -27,18 +27,13 @@ def indices(n: int = 300) -> np.ndarray:
     return surface_subsample(arrays.v_template, arrays.faces, arrays.weights, n=n)
 
 
-NETWORK_VARIANTS = [{}, {"ray_view": True}, {"parts": 4}]
-"""Network options the exactness tests run over (``NetworkConfig`` keywords)."""
-
-
-def untrained_model(n: int = 300, seed: int = 0, frame: str = "world", **network):
-    """A randomly initialised FusionModel (non-zero decoder so outputs depend on the input);
-    ``network``: more :class:`NetworkConfig` keywords (``ray_view``, ``parts``)."""
+def untrained_model(n: int = 300, seed: int = 0, frame: str = "world", ray_view: bool = False):
+    """A randomly initialised FusionModel (non-zero decoder so outputs depend on the input)."""
     from fusion_model.fusion import FusionModel
     from fusion_model.network import FusionNet, NetworkConfig
 
     torch.manual_seed(seed)
-    net = FusionNet(NetworkConfig(num_points=n, hidden=64, feature=32, decoder_hidden=64, **network))
+    net = FusionNet(NetworkConfig(num_points=n, hidden=64, feature=32, decoder_hidden=64, ray_view=ray_view))
     with torch.no_grad():
         net.decoder[-1].weight.normal_(0, 0.05)
     arrays, body = standin()

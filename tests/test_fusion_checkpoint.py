@@ -6,16 +6,16 @@ import json
 import numpy as np
 import pytest
 import torch
-from _fusion_helpers import NETWORK_VARIANTS, indices, standin, synth_batch, untrained_model
+from _fusion_helpers import indices, standin, synth_batch, untrained_model
 
 from fusion_model.body import BodyModel
 from fusion_model.checkpoint import BodyModelMismatchError, CheckpointError, load_fusion_model, save_checkpoint
 from fusion_model.prior import PosePrior
 
 
-@pytest.mark.parametrize("variant", NETWORK_VARIANTS, ids=str)
-def test_round_trip_gives_identical_outputs(tmp_path, variant):
-    m = untrained_model(**variant)
+@pytest.mark.parametrize("ray_view", [False, True])
+def test_round_trip_gives_identical_outputs(tmp_path, ray_view):
+    m = untrained_model(ray_view=ray_view)
     m.prior = PosePrior(hidden=32)
     with torch.no_grad():
         m.prior.mlp[-1].weight.normal_(0, 0.01)
@@ -78,9 +78,8 @@ def test_subsample_indices_must_fit_the_body():
 
 
 def test_a_first_release_checkpoint_still_loads(tmp_path):
-    # Checkpoints written before the network had `rank`, `gelu`, `ray_view` and `parts` keys
-    # describe a full-rank input layer, exact GELU, no ray view and one weight per view; they must
-    # load as exactly that.
+    # Checkpoints written before the network had `rank`, `gelu` and `ray_view` keys describe a
+    # full-rank input layer, exact GELU and no ray view; they must load as exactly that.
     from fusion_model.fusion import FusionModel
     from fusion_model.network import FusionNet, NetworkConfig
 
@@ -92,12 +91,11 @@ def test_a_first_release_checkpoint_still_loads(tmp_path):
     m = FusionModel(net, body, indices(300), arrays=arrays).eval()
     st, js = save_checkpoint(tmp_path, m)
     meta = json.loads(js.read_text())
-    for key in ("rank", "gelu", "ray_view", "parts"):
+    for key in ("rank", "gelu", "ray_view"):
         del meta["network"][key]
     js.write_text(json.dumps(meta))
     loaded = load_fusion_model(tmp_path)
-    c = loaded.net.config
-    assert (c.rank, c.gelu, c.ray_view, c.parts) == (0, "none", False, 1)
+    assert (loaded.net.config.rank, loaded.net.config.gelu, loaded.net.config.ray_view) == (0, "none", False)
     b = synth_batch(4)
     with torch.no_grad():
         assert torch.equal(m.fuse_world(b.points, b.R, b.t, b.mask).joints, loaded.fuse_world(b.points, b.R, b.t, b.mask).joints)

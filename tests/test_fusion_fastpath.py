@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from _fusion_helpers import NETWORK_VARIANTS, synth_batch, untrained_model
+from _fusion_helpers import synth_batch, untrained_model
 
 FIELDS = ("global_orient", "body_pose", "betas", "transl", "view_weights", "joints", "vertices")
 
@@ -76,9 +76,9 @@ def test_fast_camera_input_path_equals_the_composition(shipped, views):
     _assert_same(one, ref[0:1])
 
 
-@pytest.mark.parametrize("variant", NETWORK_VARIANTS, ids=str)
-def test_fast_path_with_the_prior_and_an_untrained_model(variant):
-    m = untrained_model(**variant)
+@pytest.mark.parametrize("ray_view", [False, True])
+def test_fast_path_with_the_prior_and_an_untrained_model(ray_view):
+    m = untrained_model(ray_view=ray_view)
     torch.manual_seed(3)
     m.prior = torch.nn.Sequential(torch.nn.Flatten(-3), torch.nn.Linear(189, 189), torch.nn.Unflatten(-1, (21, 3, 3)))
     b = synth_batch(9, views=3, seed=4)

@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from _fusion_helpers import NETWORK_VARIANTS, synth_batch, untrained_model
+from _fusion_helpers import synth_batch, untrained_model
 
 from fusion_model.network import FusionNet, NetworkConfig
 
@@ -11,9 +11,9 @@ def _fields(f):
     return [f.global_orient, f.body_pose, f.betas, f.transl, f.joints]
 
 
-@pytest.mark.parametrize("variant", NETWORK_VARIANTS, ids=str)
-def test_fusion_is_invariant_to_view_order(variant):
-    m = untrained_model(**variant)
+@pytest.mark.parametrize("ray_view", [False, True])
+def test_fusion_is_invariant_to_view_order(ray_view):
+    m = untrained_model(ray_view=ray_view)
     b = synth_batch(6, views=3)
     with torch.no_grad():
         a = m.fuse_world(b.points, b.R, b.t, b.mask)
@@ -25,9 +25,9 @@ def test_fusion_is_invariant_to_view_order(variant):
     torch.testing.assert_close(a.view_weights.sum(1), torch.ones(6))
 
 
-@pytest.mark.parametrize("variant", NETWORK_VARIANTS, ids=str)
-def test_one_view_masked_out_equals_the_single_view_path_exactly(variant):
-    m = untrained_model(**variant)
+@pytest.mark.parametrize("ray_view", [False, True])
+def test_one_view_masked_out_equals_the_single_view_path_exactly(ray_view):
+    m = untrained_model(ray_view=ray_view)
     b = synth_batch(6, views=2)
     mask = torch.tensor([[True, False]] * 6)
     pts = b.points.clone()
@@ -51,25 +51,6 @@ def test_weights_follow_the_confidence_logits():
     torch.testing.assert_close(w[0], want)
     torch.testing.assert_close(w[1], torch.tensor([0.0, 0.5, 0.5]))
     torch.testing.assert_close(pooled[0], (want[:, None] * feat[0]).sum(0))
-
-
-def test_each_channel_group_is_pooled_with_its_own_weights():
-    net = FusionNet(NetworkConfig(num_points=10, hidden=16, feature=8, decoder_hidden=16, parts=2))
-    feat = torch.randn(1, 3, 8)
-    logits = torch.tensor([[[0.0, 3.0], [1.0, 0.0], [9.0, 9.0]]])       # [B, V, parts]
-    mask = torch.tensor([[True, True, False]])
-    pooled, w, _ = net.pool(feat, logits, mask)
-    for g in range(2):
-        want = torch.softmax(logits[0, :2, g], 0)
-        torch.testing.assert_close(w[0, :, g], torch.cat([want, torch.zeros(1)]))
-        torch.testing.assert_close(pooled[0, 4 * g:4 * g + 4], (want[:, None] * feat[0, :2, 4 * g:4 * g + 4]).sum(0))
-    # Evidence: the mean over groups of each group's effective view count.
-    torch.testing.assert_close(net.evidence(w), (1 / w.pow(2).sum(1)).mean(-1))
-
-
-def test_parts_must_divide_the_feature_size():
-    with pytest.raises(ValueError, match="parts: expected a divisor of feature=8, got 3"):
-        FusionNet(NetworkConfig(num_points=10, hidden=16, feature=8, decoder_hidden=16, parts=3))
 
 
 def test_a_row_without_views_is_an_error():

@@ -68,13 +68,3 @@ def test_uncalibrated_camera_frame_mode_trains_and_fuses(tmp_path):
     with torch.no_grad():
         f = m.fuse_world(b.points, b.R, b.t, b.mask)
     assert torch.isfinite(f.joints).all()
-
-
-def test_grouped_pooling_with_the_ray_view_trains_and_loads(tmp_path):
-    val = train(_cfg(steps=2, val_every=2, prior_steps=0, parts=4, ray_view=True), tmp_path, progress=False)
-    assert np.isfinite(val["fused_mpjpe_mm"])
-    hist = json.loads((tmp_path / "history.json").read_text())
-    assert all(np.isfinite(hist["loss"]))
-    m = load_fusion_model(tmp_path)
-    assert (m.net.config.parts, m.net.config.ray_view) == (4, True)
-    assert m.net.confidence[-1].out_features == 4
