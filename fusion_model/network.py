@@ -48,7 +48,7 @@ class NetworkConfig:
     an average cannot use that, and a per-view weight cannot either. The row takes part only
     when two or more views are available, so one view still gives the single-view path exactly.
     :attr:`NetworkOutput.view_weights` report the real views' share, renormalised. Measured with
-    the default training (docs/fusion_model.md): 3.4 % lower fused MPJPE, 33 % lower batched
+    the default training (docs/fusion_model.md): 2.5 % lower fused MPJPE, 38 % lower batched
     throughput (one more encoder row per frame), so off by default."""
     gelu: str = "tanh"
     """GELU variant (``nn.GELU(approximate=...)``): ``"tanh"`` (3x faster than the exact ``"none"`` on
