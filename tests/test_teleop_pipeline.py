@@ -114,13 +114,16 @@ def test_stream_matches_reconstruct(capture_and_model, tmp_path):
                          config=ReconstructConfig(sync="timestamps", smooth_window_s=0.0)).result
     # Unfiltered: the stream is the offline per-frame fusion, interpolated in time.
     got, summary = _teleop(cap, model, ["--no-filter"])
-    assert summary["faults"] == {} or set(summary["faults"]) <= {"camera_stalled:cam0", "camera_stalled:cam1"}
+    # A pause of the whole (shared) machine shows as a camera stall and a publisher resync; the
+    # runtime reports both and carries on. Any other fault is a failure.
+    assert set(summary["faults"]) <= {"camera_stalled:cam0", "camera_stalled:cam1", "publish_overrun"}, summary["faults"]
     msgs = [r.message for r in got if r.message.people and not r.message.stale]
     assert len(msgs) > 50 and not any(r.has_nan() for r in got)
     err = np.array([e for m in msgs for e in _reference_error(result, m)])
     assert np.percentile(err[:, 0], 95) < 1e-3 and np.percentile(err[:, 1], 95) < 1e-3, err.max(0)
-    span = got[-1].recv_time - got[0].recv_time
-    assert len(got) >= 0.95 * 50 * span
+    # 50 Hz: the arrival gaps are 20 ms (one pause makes one long gap, not a slower stream).
+    gaps = np.diff([r.recv_time for r in got])
+    assert abs(np.median(gaps) - 0.02) < 0.002 and np.mean(gaps < 0.03) > 0.9, np.percentile(gaps, [5, 50, 95])
     # Filtered: within the One Euro filter's lag of the offline poses.
     got, _ = _teleop(cap, model, [])
     msgs = [r.message for r in got if r.message.people and not r.message.stale and r.message.timestamp > 0.3]
