@@ -11,6 +11,7 @@ from __future__ import annotations
 import torch
 
 from fusion_model._checks import check_shape
+from fusion_model.body.lbs import _constants
 
 
 def camera_centres(cam_R: torch.Tensor, cam_t: torch.Tensor) -> torch.Tensor:
@@ -47,9 +48,7 @@ def intersect_rays(
     check_shape(origins, ["B", "V", 3], "origins")
     check_shape(points, list(origins.shape), "points")
     check_shape(mask, list(origins.shape[:2]), "mask")
-    # Written in few, cheap ops (it runs once per live frame; masked_fill, not where() with a
-    # Python scalar, which costs a tensor conversion per call): with
-    # P_v + l_v d d^T = I - (1 - l_v) d d^T,
+    # Written in few ops (it runs once per live frame): with P_v + l_v d d^T = I - (1 - l_v) d d^T,
     #   A = (sum_v w_v) I - sum_v w_v (1 - l_v) d_v d_v^T,   b = sum_v w_v (o_v + d_v (l_v d_v.p_v - d_v.o_v)).
     w = mask.to(points.dtype) if weights is None else weights.to(points.dtype) * mask
     # Masked views may hold anything (NaN included): zero them; a zero ray has a zero direction.
@@ -62,7 +61,7 @@ def intersect_rays(
     lam = depth_prior / n2
     wv = w[..., None]
     w_sum = w.sum(1)
-    eye = _eye(points)
+    eye = _constants(points.dtype, points.device)[0]
     A = torch.baddbmm(w_sum[:, None, None] * eye, (d * (wv * (lam - 1))).transpose(1, 2), d)
     b = (wv * torch.addcmul(origins, d, lam * (d * points).sum(-1, keepdim=True) - (d * origins).sum(-1, keepdim=True))).sum(1)
     fallback = (wv * points).sum(1) / w_sum.clamp_min(1e-12)[:, None]
@@ -75,10 +74,3 @@ def intersect_rays(
     A_safe = torch.where(ok[:, None, None], A, eye)
     X = torch.linalg.solve(A_safe, b[..., None])[..., 0]
     return torch.where(ok[:, None], X, fallback)
-
-
-def _eye(like: torch.Tensor) -> torch.Tensor:
-    """``eye(3)`` in ``like``'s dtype and device (cached)."""
-    from fusion_model.body.lbs import _constants
-
-    return _constants(like.dtype, like.device)[0]
