@@ -199,8 +199,9 @@ class Trainer:
                                        device=self.device)
         S = min(10, self.arrays.num_betas)
         torch.manual_seed(cfg.seed)                   # reproducible initial weights
-        self.net = FusionNet(NetworkConfig(num_points=len(self.indices), num_betas=S, rank=cfg.rank,
-                                               ray_view=cfg.ray_view)).to(self.device)
+        self.net = FusionNet(NetworkConfig(num_points=len(self.indices), num_betas=S, hidden=cfg.hidden,
+                                           feature=cfg.feature, decoder_hidden=cfg.decoder_hidden, rank=cfg.rank,
+                                           ray_view=cfg.ray_view)).to(self.device)
         self.step_module: nn.Module = _Step(self.net)
         if self.world > 1:
             self.step_module = nn.parallel.DistributedDataParallel(

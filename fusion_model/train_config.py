@@ -18,6 +18,9 @@ class TrainConfig:
 
     body: str = "standin"
     num_points: int = 1000
+    hidden: int = 512
+    feature: int = 256
+    decoder_hidden: int = 512
     rank: int = 128
     ray_view: bool = False
     loss_points: int = 256
@@ -73,6 +76,9 @@ def load_train_config(path: str | Path) -> TrainConfig:
 FLAG_HELP: dict[str, str] = {
     "body": "body model: 'standin' or a SMPL-format .pkl/.npz file",
     "num_points": "vertices subsampled from each view's surface (network input)",
+    "hidden": "width of the per-view encoder's hidden layer",
+    "feature": "size of each view's feature (what the views' weights pool)",
+    "decoder_hidden": "width of the decoder's two hidden layers",
     "rank": "rank of the encoder's input layer (0: full)",
     "ray_view": "also pool the ray-fused surface of 2+ views (more accurate, slower; docs/fusion_model.md)",
     "frame": "'world' (calibrated rigs) or 'camera' (uncalibrated, each view in its own camera frame)",

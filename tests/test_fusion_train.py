@@ -68,3 +68,10 @@ def test_uncalibrated_camera_frame_mode_trains_and_fuses(tmp_path):
     with torch.no_grad():
         f = m.fuse_world(b.points, b.R, b.t, b.mask)
     assert torch.isfinite(f.joints).all()
+
+
+def test_network_sizes_come_from_the_config(tmp_path):
+    train(_cfg(steps=2, val_every=2, prior_steps=0, hidden=48, feature=24, decoder_hidden=40, rank=8), tmp_path,
+          progress=False)
+    c = load_fusion_model(tmp_path).net.config
+    assert (c.hidden, c.feature, c.decoder_hidden, c.rank) == (48, 24, 40, 8)
