@@ -53,9 +53,17 @@ def export_result(result: Result, fmt: str, out: str | Path, body_model: BodyMod
                 f"the body model given ({body_model.kind}, {body_model.fingerprint}) differs"
             )
     if fmt == "amass":
-        return __getattr__("write_amass")(result, out, body_model, frame=frame or "z-up")
+        from multiview.export.amass import write_amass
+
+        return write_amass(result, out, body_model, frame=frame or "z-up")
     if fmt == "bvh":
-        return __getattr__("write_bvh")(result, out, body_model, frame=frame or "y-up")
+        from multiview.export.bvh import write_bvh
+
+        return write_bvh(result, out, body_model, frame=frame or "y-up")
     if fmt == "glb":
-        return __getattr__("write_glb")(result, out, body_model)
-    return __getattr__("write_csv" if fmt == "csv" else "write_json")(result, out)
+        from multiview.export.gltf import write_glb
+
+        return write_glb(result, out, body_model)
+    from multiview.export.tabular import write_csv, write_json
+
+    return write_csv(result, out) if fmt == "csv" else write_json(result, out)
