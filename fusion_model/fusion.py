@@ -177,7 +177,7 @@ class FusionModel(nn.Module):
         if torch.is_grad_enabled() and pts.requires_grad:
             # In place does not differentiate: autograd takes the plain ops.
             centred = pts - regressed[:, :, 3:]
-            x = torch.where(m, torch.cat([torch.matmul(centred, to_canon).flatten(2), dirs], dim=-1), 0.0)
+            x = torch.cat([torch.matmul(centred, to_canon).flatten(2), dirs], dim=-1).masked_fill(~m, 0.0)
             pooled, evidence, weights, _, _ = net.fuse_rows(x, mask)
         else:
             # The network input built in place, extra (ray-fused) row included: one

@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from fusion_model._checks import check_shape
+from fusion_model.body.lbs import _constants
 from fusion_model.rotations import rot6d_to_matrix
 from fusion_model.skeleton import NUM_BODY_JOINTS
 
@@ -165,7 +166,7 @@ class FusionNet(nn.Module):
         """
         B, V, D = x.shape
         N = self.config.num_points
-        eye = torch.eye(3, dtype=x.dtype, device=x.device)
+        eye = _constants(x.dtype, x.device)[0]
         d = x[..., 3 * N:3 * N + 3]
         shrink = 1 - torch.sigmoid(self.ray_k_logit)
         # W_v = I - (1 - k) d d^T (0 for a missing view), A = sum_v W_v; the fused point is
