@@ -143,6 +143,35 @@ def depth_ambiguous_axes(global_orient: torch.Tensor, body_pose: torch.Tensor, j
     return axis.masked_fill(leaf[:, None].to(axis.device), 0.0)
 
 
+def view_difficulty(model: ErrorModel, global_orient: torch.Tensor, joints: torch.Tensor,
+                    cam_centres: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """How hard each camera's view of the true body is, as :func:`apply_errors` scales its noise.
+
+    Args:
+        global_orient: ``[B, 3, 3]`` true world-frame root orientation.
+        joints: ``[B, 24, 3]`` true world joints, metres.
+        cam_centres: ``[B, C, 3]`` world, metres.
+
+    Returns:
+        ``boost [B, C]``: ``1 + back_facing_gain * facing_away`` (1 when the person faces the
+        camera), which multiplies the rotation and pose noise; ``pose_scale [B, C, 21]``: each
+        body joint's pose-noise multiplier (its ``_JOINT_SCALE``, times ``1 + occlusion_gain``
+        when it lies behind the torso for that camera, times ``boost``); ``to_cam [B, C, 3]``:
+        unit vectors from the pelvis to each camera.
+    """
+    # Facing: the body's forward axis is the world image of SMPL's +z.
+    forward = global_orient[:, :, 2]                                     # [B, 3]
+    to_cam = torch.nn.functional.normalize(cam_centres - joints[:, None, 0], dim=-1)
+    facing_away = (-(forward[:, None] * to_cam).sum(-1)).clamp(0, 1)     # [B, C], 1 = back view
+    boost = 1 + model.back_facing_gain * facing_away
+    # Self-occluded joints are those farther from the camera than the torso.
+    torso = joints[:, [0, 3, 6, 9]].mean(1)                              # [B, 3]
+    rel = joints[:, 1:1 + NUM_BODY_JOINTS] - torso[:, None]              # [B, 21, 3]
+    behind = (-(rel[:, None] * to_cam[:, :, None]).sum(-1) / 0.15).clamp(0, 1)   # [B, C, 21]
+    scale = torch.as_tensor(_JOINT_SCALE, dtype=joints.dtype, device=joints.device)
+    return boost, scale * (1 + model.occlusion_gain * behind) * boost[..., None], to_cam
+
+
 def apply_errors(
     model: ErrorModel,
     global_orient: torch.Tensor,
@@ -173,11 +202,7 @@ def apply_errors(
     def rand(*shape: int) -> torch.Tensor:
         return torch.rand(*shape, generator=generator, dtype=dt, device=dev)
 
-    # Facing: the body's forward axis is the world image of SMPL's +z.
-    forward = global_orient[:, :, 2]                                     # [B, 3]
-    to_cam = torch.nn.functional.normalize(cam_centres - joints[:, None, 0], dim=-1)
-    facing_away = (-(forward[:, None] * to_cam).sum(-1)).clamp(0, 1)     # [B, C], 1 = back view
-    boost = 1 + model.back_facing_gain * facing_away
+    boost, pose_scale, to_cam = view_difficulty(model, global_orient, joints, cam_centres)
 
     # Global rotation error, drawn in camera axes.
     rot_std = torch.tensor(np.deg2rad(model.rot_deg), dtype=dt, device=dev)
@@ -186,16 +211,12 @@ def apply_errors(
     err_world = cam_R.transpose(-1, -2) @ err_cam @ cam_R
     go = err_world @ global_orient[:, None]
 
-    # Per-joint pose noise; self-occluded joints are those farther from the camera than the torso.
-    torso = joints[:, [0, 3, 6, 9]].mean(1)                              # [B, 3]
-    rel = joints[:, 1:1 + NUM_BODY_JOINTS] - torso[:, None]              # [B, 21, 3]
-    behind = (-(rel[:, None] * to_cam[:, :, None]).sum(-1) / 0.15).clamp(0, 1)   # [B, C, 21]
-    scale = torch.as_tensor(_JOINT_SCALE, dtype=dt, device=dev)
+    # Per-joint pose noise, scaled by the view's difficulty.
     omega = randn(B, C, NUM_BODY_JOINTS, 3) * (np.deg2rad(model.pose_deg) / np.sqrt(3))
     if model.depth_pose_deg:
         omega = omega + randn(B, C, NUM_BODY_JOINTS, 1) * np.deg2rad(model.depth_pose_deg) * \
             depth_ambiguous_axes(global_orient, body_pose, joints, cam_centres)
-    noise = axis_angle_to_matrix(omega * (scale * (1 + model.occlusion_gain * behind) * boost[..., None])[..., None])
+    noise = axis_angle_to_matrix(omega * pose_scale[..., None])
     bp = noise @ body_pose[:, None]
 
     swapped = rand(B, C) < model.swap_prob
