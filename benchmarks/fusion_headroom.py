@@ -28,9 +28,11 @@ import torch
 
 from fusion_model import load_fusion_model
 from fusion_model.evaluate import benchmark_batch, run_fusion, run_naive, run_single_views, score, score_raw_views
-from fusion_model.root import camera_centres
+from fusion_model.fusion import FusionModel
+from fusion_model.root import camera_centres, ray_fusion_maps
 from fusion_model.skeleton import NUM_BODY_JOINTS, NUM_JOINTS, PARENTS
 from fusion_model.synth.errors import DEFAULT_ERRORS, NO_ERRORS, ErrorModel, view_difficulty
+from fusion_model.synth.generator import SynthBatch
 
 
 def error_sources(e: ErrorModel = DEFAULT_ERRORS) -> dict[str, ErrorModel]:
@@ -72,7 +74,7 @@ def joint_position_variance(pose_scale: torch.Tensor, joints: torch.Tensor) -> t
     return var
 
 
-def raw_bounds(model, batch, errors: ErrorModel, k: float = 0.3) -> dict[str, float]:
+def raw_bounds(model: FusionModel, batch: SynthBatch, errors: ErrorModel, k: float = 0.3) -> dict[str, float]:
     """MPJPE (mm, root-aligned) of the raw predictions fused without a network (module doc)."""
     # Every row regresses its joints from a surface the same way (the views' own and the fused one).
     def regressed(points: torch.Tensor) -> torch.Tensor:
@@ -91,10 +93,8 @@ def raw_bounds(model, batch, errors: ErrorModel, k: float = 0.3) -> dict[str, fl
     w = w / w.sum(1, keepdim=True)
     errs = (views - true[:, None]).norm(dim=-1)                                     # [B, V, 24]
     best = views.gather(1, errs.argmin(1)[:, None, :, None].expand(-1, 1, -1, 3))[:, 0]
-    # Ray-fused surface: per view W = I - (1 - k) d d^T along its viewing ray, X = (sum W)^-1 sum W x.
-    d = torch.nn.functional.normalize(batch.points.mean(2) - centres, dim=-1)       # [B, V, 3]
-    W = torch.eye(3) - (1 - k) * d[..., :, None] * d[..., None, :]
-    M = W @ torch.linalg.inv(W.sum(1))[:, None]
+    dirs = torch.nn.functional.normalize(batch.points.mean(2) - centres, dim=-1)    # [B, V, 3]
+    M, _ = ray_fusion_maps(dirs, batch.mask, 1 - k)
     fused = torch.einsum("bvnj,bvjk->bnk", batch.points, M)
     return {
         "one view": sum(mm(views[:, v]) for v in range(views.shape[1])) / views.shape[1],

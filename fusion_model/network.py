@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from fusion_model._checks import check_shape
-from fusion_model.body.lbs import _constants
+from fusion_model.root import ray_fusion_maps
 from fusion_model.rotations import rot6d_to_matrix
 from fusion_model.skeleton import NUM_BODY_JOINTS
 
@@ -166,15 +166,8 @@ class FusionNet(nn.Module):
         """
         B, V, D = x.shape
         N = self.config.num_points
-        eye = _constants(x.dtype, x.device)[0]
-        d = x[..., 3 * N:3 * N + 3]
-        shrink = 1 - torch.sigmoid(self.ray_k_logit)
-        # W_v = I - (1 - k) d d^T (0 for a missing view), A = sum_v W_v; the fused point is
-        # A^-1 sum_v W_v x_v, i.e. sum_v x_v (W_v A^-1) in row vectors (both symmetric): one
-        # 3 x 3 product per view instead of per point, accumulated view by view into the row.
-        W = mask[..., None, None].to(x.dtype) * (eye - shrink * d[..., :, None] * d[..., None, :])   # [B, V, 3, 3]
-        ok = mask.sum(1) >= 2
-        M = torch.matmul(W, torch.linalg.inv(torch.where(ok[:, None, None], W.sum(1), eye))[:, None])
+        # One 3 x 3 map per view instead of a solve per point, accumulated view by view into the row.
+        M, ok = ray_fusion_maps(x[..., 3 * N:3 * N + 3], mask, 1 - torch.sigmoid(self.ray_k_logit))
         pts = x[..., :3 * N].view(B, V, N, 3)
         if torch.is_grad_enabled() and (M.requires_grad or x.requires_grad):
             # Training: out= and in-place products do not differentiate.

@@ -74,3 +74,25 @@ def intersect_rays(
     A_safe = torch.where(ok[:, None, None], A, eye)
     X = torch.linalg.solve(A_safe, b[..., None])[..., 0]
     return torch.where(ok[:, None], X, fallback)
+
+
+def ray_fusion_maps(dirs: torch.Tensor, mask: torch.Tensor, shrink: float | torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-view ``3 x 3`` maps that fuse the views' points trusting each less along its own ray.
+
+    With ``W_v = I - shrink d_v d_v^T`` (0 for a missing view) and ``A = sum_v W_v``, the point
+    nearest to every view's in that metric is ``A^-1 sum_v W_v x_v``, i.e. ``sum_v x_v M_v`` for
+    row-vector points with ``M_v = W_v A^-1`` (both symmetric): one map per view, the same for all
+    its points. ``shrink = 1 - k`` trusts a view ``1 / k`` times less along its ray than across it.
+
+    Args:
+        dirs: ``[B, V, 3]`` unit viewing directions (any frame shared by the points).
+        mask: ``[B, V]`` bool, available views.
+        shrink: scalar (float or 0-d tensor, e.g. learned) in ``[0, 1)``.
+
+    Returns:
+        ``M [B, V, 3, 3]`` and ``ok [B]`` bool: two or more views (elsewhere ``M`` is ``W_v``, not a fusion).
+    """
+    eye = _constants(dirs.dtype, dirs.device)[0]
+    W = mask[..., None, None].to(dirs.dtype) * (eye - shrink * dirs[..., :, None] * dirs[..., None, :])
+    ok = mask.sum(1) >= 2
+    return torch.matmul(W, torch.linalg.inv(torch.where(ok[:, None, None], W.sum(1), eye))[:, None]), ok

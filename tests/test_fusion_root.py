@@ -71,3 +71,24 @@ def test_camera_centres():
     c = torch.tensor([1.0, 2, 3])
     t = -R @ c
     torch.testing.assert_close(camera_centres(R, t), c)
+
+
+def test_ray_fusion_removes_each_views_error_along_its_own_ray():
+    from fusion_model.root import ray_fusion_maps
+
+    gen = torch.Generator().manual_seed(3)
+    truth = torch.randn(4, 50, 3, generator=gen)                       # [B, N, 3]
+    d = torch.nn.functional.normalize(torch.randn(4, 2, 3, generator=gen), dim=-1)
+    d[:, 1] = torch.nn.functional.normalize(torch.linalg.cross(d[:, 0], torch.randn(4, 3, generator=gen)), dim=-1)
+    depth_err = torch.randn(4, 2, 50, 1, generator=gen)                 # along each view's own ray only
+    views = truth[:, None] + depth_err * d[:, :, None]
+    mask = torch.ones(4, 2, dtype=torch.bool)
+    M, ok = ray_fusion_maps(d, mask, 1.0)                             # k = 0: no trust along the ray
+    fused = torch.einsum("bvnj,bvjk->bnk", views, M)
+    assert bool(ok.all())
+    torch.testing.assert_close(fused, truth, atol=1e-5, rtol=0)
+    # Full trust (k = 1) is the plain average; one view is not a fusion.
+    M1, _ = ray_fusion_maps(d, mask, 0.0)
+    torch.testing.assert_close(torch.einsum("bvnj,bvjk->bnk", views, M1), views.mean(1))
+    _, ok1 = ray_fusion_maps(d, torch.tensor([[True, False]] * 4), 0.7)
+    assert not bool(ok1.any())
