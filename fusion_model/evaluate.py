@@ -114,13 +114,20 @@ def _fit_loss(subset, p_go, p_bp, p_be, p_tr, rel, m, R, t, K, focal, kp2d, eye2
 
 
 def run_iterative(model: FusionModel, batch: SynthBatch, steps: int = 300, lr: float = 0.03,
-                  w_2d: float = 1.0, w_pose: float = 1e-3, w_betas: float = 1e-3) -> Prediction:
+                  w_2d: float = 3.0, w_pose: float = 1e-4, w_betas: float = 0.0) -> Prediction:
     """Multi-view fitting of body parameters to all views (batched over frames; see module doc).
 
     Loss per frame: mean squared distance between the model's subsampled surface and each view's
     surface (both pelvis-relative: monocular depth is unreliable), plus the 2D keypoint
     reprojection error in each camera (normalised by focal length; this fixes the translation),
-    plus small L2 priors on the pose (6D distance from rest) and the betas.
+    plus a small L2 prior on the pose (6D distance from rest) and optionally on the betas.
+
+    The default weights are the best of a grid (``w_pose`` 0 / 1e-4 / 1e-3, ``w_betas`` 0 / 1e-3,
+    ``w_2d`` 0.3 / 1 / 3 / 10) on a benchmark seed that no reported number uses (99, 96 frames):
+    41.3 mm there, against 47.9 mm with the earlier 1e-3 / 1e-3 / 1, whose shape prior pulled the
+    betas toward the mean more than the surfaces pulled them back. On noisy views 300 steps are
+    enough (1,000 steps: 40.9 mm); on exact views it stops short of the truth (9.4 mm MPJPE at 300
+    steps, 7.2 at 1,000: first-order steps through the kinematic chain are slow to settle).
     """
     t0 = time.perf_counter()
     b = model.body

@@ -55,3 +55,15 @@ def test_shipped_default_beats_single_views_on_held_out_data():
     assert m["fusion"]["mpjpe_mm"] < m["naive"]["mpjpe_mm"], m
     assert m["fusion"]["root_err_mm"] < 40 and m["fusion"]["orient_err_deg"] < 6, m
     assert m["fusion"]["weight_error_corr"] < 0, m
+
+
+def test_iterative_fitting_recovers_exact_views():
+    from fusion_model import load_fusion_model
+    from fusion_model.evaluate import benchmark_batch, run_iterative, score
+    from fusion_model.synth.errors import NO_ERRORS
+
+    model = load_fusion_model()
+    b = benchmark_batch(model, views=2, frames=16, seed=5, errors=NO_ERRORS)
+    s = score(run_iterative(model, b), b, model)
+    # From the rest pose to within about a centimetre of the truth: the baseline really fits.
+    assert s["mpjpe_mm"] < 15 and s["root_err_mm"] < 10 and s["orient_err_deg"] < 4
