@@ -1,4 +1,4 @@
-"""``benchmarks/fusion_headroom.py``: its lever-arm variances and raw-prediction bounds."""
+"""`benchmarks/fusion_headroom.py` (lever-arm variances, raw-prediction bounds) and `fusion_robustness.py` runs."""
 
 from __future__ import annotations
 
@@ -65,3 +65,17 @@ def test_with_errors_the_oracle_beats_one_view_and_averaging_helps(headroom, mod
     assert 40 < one < 80                                          # SAM 3D Body-like monocular MPJPE
     assert bounds["oracle: the less wrong view per joint"] < bounds["plain average"] < one
     assert bounds["per-joint inverse variance (error model's own)"] < one
+
+
+def test_robustness_script_runs_every_case(monkeypatch, capsys):
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "fusion_robustness.py"
+    spec = importlib.util.spec_from_file_location("fusion_robustness", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    monkeypatch.setattr("sys.argv", ["fusion_robustness.py", "--frames", "3"])
+    mod.main()
+    rows = capsys.readouterr().out.strip().splitlines()[1:]
+    assert [r[:32].strip() for r in rows] == list(mod.CASES)
+    for r in rows:
+        numbers = [float(x) for x in r[32:].split()]
+        assert len(numbers) == 4 and all(0 < x < 500 for x in numbers)
