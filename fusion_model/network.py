@@ -47,7 +47,8 @@ class NetworkConfig:
     its own viewing direction than across it (``k`` learned, starting at 0.3). A monocular
     surface is wrong mostly in depth, and another camera sees that depth across its own ray;
     an average cannot use that, and a per-view weight cannot either. The row takes part only
-    when two or more views are available, so one view still gives the single-view path exactly.
+    when two or more views are available, so one view still gives the single-view path (to the
+    last bit: on one thread the encoder's product over the extra row may round differently).
     :attr:`NetworkOutput.view_weights` report the real views' share, renormalised. Measured with
     the default training (docs/fusion_model.md): 2.5 % lower fused MPJPE, 38 % lower batched
     throughput (one more encoder row per frame), so off by default."""

@@ -73,6 +73,7 @@ def test_robustness_script_runs_every_case(monkeypatch, capsys):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     monkeypatch.setattr("sys.argv", ["fusion_robustness.py", "--frames", "3"])
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: None)     # the script's 1 thread must not leak into later tests
     mod.main()
     rows = capsys.readouterr().out.strip().splitlines()[1:]
     assert [r[:32].strip() for r in rows] == list(mod.CASES)
