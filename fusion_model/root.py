@@ -80,9 +80,9 @@ def ray_fusion_maps(dirs: torch.Tensor, mask: torch.Tensor, shrink: float | torc
     """Per-view ``3 x 3`` maps that fuse the views' points trusting each less along its own ray.
 
     With ``W_v = I - shrink d_v d_v^T`` (0 for a missing view) and ``A = sum_v W_v``, the point
-    nearest to all the views' points in that metric is ``A^-1 sum_v W_v x_v``, i.e. ``sum_v x_v M_v`` for
-    row-vector points with ``M_v = W_v A^-1`` (both symmetric): one map per view, the same for all
-    its points. ``shrink = 1 - k`` trusts a view ``1 / k`` times less along its ray than across it.
+    nearest to all the views' points in that metric is ``A^-1 sum_v W_v x_v``, i.e.
+    ``sum_v x_v M_v`` for row-vector points with ``M_v = W_v A^-1`` (both symmetric): one map per
+    view, the same for all its points. ``shrink = 1 - k`` trusts a view ``1 / k`` times less along its ray than across it.
 
     Args:
         dirs: ``[B, V, 3]`` unit viewing directions (any frame shared by the points).
