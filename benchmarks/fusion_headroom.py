@@ -20,19 +20,19 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import math
 from dataclasses import replace
 
 import torch
 
-from fusion_model import load_fusion_model
-from fusion_model.evaluate import benchmark_batch, run_fusion, run_naive, run_single_views, score, score_raw_views
+from _fusion_analysis import parse, raw_single_fusion
+from fusion_model.evaluate import benchmark_batch, run_naive, score
 from fusion_model.fusion import FusionModel
 from fusion_model.root import camera_centres, ray_fusion_maps
 from fusion_model.skeleton import NUM_BODY_JOINTS, NUM_JOINTS, PARENTS
 from fusion_model.synth.errors import DEFAULT_ERRORS, NO_ERRORS, ErrorModel, view_difficulty
 from fusion_model.synth.generator import SynthBatch
+from multiview.bench import threads
 
 
 def error_sources(e: ErrorModel = DEFAULT_ERRORS) -> dict[str, ErrorModel]:
@@ -105,25 +105,17 @@ def raw_bounds(model: FusionModel, batch: SynthBatch, errors: ErrorModel, k: flo
     }
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
-                                epilog="example: python benchmarks/fusion_headroom.py --frames 256")
-    p.add_argument("--model", default="default", help="checkpoint (default: the shipped weights)")
-    p.add_argument("--frames", type=int, default=512, help="benchmark frames per error source")
-    p.add_argument("--seed", type=int, default=7, help="benchmark seed (held out from training)")
-    args = p.parse_args()
-    torch.set_num_threads(1)
-    model = load_fusion_model(args.model).eval()
+def main(argv: list[str] | None = None) -> None:
+    args, model = parse(__doc__, "fusion_headroom.py", 512, 7, "benchmark frames per error source", argv)
     sources = error_sources()
     print(f"{'error source':24s} {'raw':>6s} {'single':>7s} {'naive':>6s} {'fusion':>7s} {'ratio':>6s} {'above clean':>11s}")
     clean = None
-    with torch.no_grad():
+    with torch.no_grad(), threads(1):
         for name, e in sources.items():
             b = benchmark_batch(model, 2, args.frames, args.seed, e)
-            raw = score_raw_views(b, model)["mpjpe_mm"]
-            single = sum(score(s, b, model)["mpjpe_mm"] for s in run_single_views(model, b)) / 2
+            raw, single, fused = raw_single_fusion(model, b)
+            fusion = fused["mpjpe_mm"]
             naive = score(run_naive(model, b), b, model)["mpjpe_mm"]
-            fusion = score(run_fusion(model, b)[0], b, model)["mpjpe_mm"]
             if name == "none":
                 clean = (single, fusion)
             above = ""

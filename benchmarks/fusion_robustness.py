@@ -13,15 +13,15 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import replace
 
 import torch
 
-from fusion_model import load_fusion_model
-from fusion_model.evaluate import EVAL_SEED_OFFSET, run_fusion, run_single_views, score, score_raw_views
+from _fusion_analysis import parse, raw_single_fusion
+from fusion_model.evaluate import EVAL_SEED_OFFSET
 from fusion_model.synth.errors import DEFAULT_ERRORS as D
 from fusion_model.synth.generator import SynthConfig, SynthGenerator
+from multiview.bench import threads
 
 CASES: dict[str, SynthConfig] = {
     "none (default errors and rigs)": SynthConfig(),
@@ -39,24 +39,14 @@ CASES: dict[str, SynthConfig] = {
 }
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
-                                epilog="example: python benchmarks/fusion_robustness.py --frames 128")
-    p.add_argument("--model", default="default", help="checkpoint (default: the shipped weights)")
-    p.add_argument("--frames", type=int, default=256, help="frames per case")
-    p.add_argument("--seed", type=int, default=4, help="benchmark seed (held out from training)")
-    args = p.parse_args()
-    torch.set_num_threads(1)
-    model = load_fusion_model(args.model).eval()
+def main(argv: list[str] | None = None) -> None:
+    args, model = parse(__doc__, "fusion_robustness.py", 256, 4, "frames per case", argv)
     print(f"{'case':32s} {'raw':>6s} {'single':>7s} {'fusion':>7s} {'root':>6s}")
-    with torch.no_grad():
+    with torch.no_grad(), threads(1):
         for name, cfg in CASES.items():
             cfg = replace(cfg, errors=replace(cfg.errors, miss_prob=0.0))      # as benchmark_batch
             gen = SynthGenerator(model.body_arrays, model.indices.numpy(), cfg, seed=EVAL_SEED_OFFSET + args.seed)
-            b = gen.batch(args.frames, num_views=2)
-            raw = score_raw_views(b, model)["mpjpe_mm"]
-            single = sum(score(s, b, model)["mpjpe_mm"] for s in run_single_views(model, b)) / 2
-            fused = score(run_fusion(model, b)[0], b, model)
+            raw, single, fused = raw_single_fusion(model, gen.batch(args.frames, num_views=2))
             print(f"{name:32s} {raw:6.1f} {single:7.1f} {fused['mpjpe_mm']:7.1f} {fused['root_err_mm']:6.1f}", flush=True)
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
+import sys
 from pathlib import Path
 
 import pytest
@@ -15,14 +15,15 @@ from fusion_model.evaluate import benchmark_batch
 from fusion_model.skeleton import PARENTS
 from fusion_model.synth.errors import DEFAULT_ERRORS, NO_ERRORS
 
+# The scripts import their shared helper as `python benchmarks/NAME.py` does: from their folder.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
 
 @pytest.fixture(scope="module")
 def headroom():
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "fusion_headroom.py"
-    spec = importlib.util.spec_from_file_location("fusion_headroom", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    import fusion_headroom
+
+    return fusion_headroom
 
 
 @pytest.fixture(scope="module")
@@ -67,14 +68,12 @@ def test_with_errors_the_oracle_beats_one_view_and_averaging_helps(headroom, mod
     assert bounds["per-joint inverse variance (error model's own)"] < one
 
 
-def test_robustness_script_runs_every_case(monkeypatch, capsys):
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "fusion_robustness.py"
-    spec = importlib.util.spec_from_file_location("fusion_robustness", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    monkeypatch.setattr("sys.argv", ["fusion_robustness.py", "--frames", "3"])
-    monkeypatch.setattr(torch, "set_num_threads", lambda n: None)     # the script's 1 thread must not leak into later tests
-    mod.main()
+def test_robustness_script_runs_every_case(capsys):
+    import fusion_robustness as mod
+
+    threads = torch.get_num_threads()
+    mod.main(["--frames", "3"])
+    assert torch.get_num_threads() == threads                       # its one thread does not leak
     rows = capsys.readouterr().out.strip().splitlines()[1:]
     assert [r[:32].strip() for r in rows] == list(mod.CASES)
     for r in rows:
