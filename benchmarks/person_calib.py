@@ -80,7 +80,7 @@ def run_case(out: Path, cameras: int, motion: str, frames: int, dance_file: Path
     from calib.person import align_rig, calibrate_from_people, rig_errors
     from fusion_model.body import load_body_model
     from multiview.capture import read_capture
-    from multiview.cli.calibrate import person_inputs
+    from multiview.person_inputs import person_inputs
     from multiview.synth_capture import SynthCaptureConfig, synth_capture
 
     kind, seed = MOTIONS[motion]

@@ -4,8 +4,9 @@ What it does:
 
 1. simulates a two-camera capture of one person (the license-free stand-in body, SAM 3D
    Body-like per-camera predictions, a calibrated rig) -- or replays ``--capture DIR``;
-2. runs the live runtime on it at the recording's real pace, exactly as
-   ``mvfuse teleop --source replay:DIR --estimator replay`` does, publishing world-frame
+2. runs the live runtime on it at the recording's real pace, built from a typed
+   ``TeleopConfig`` as ``mvfuse teleop --source replay:DIR --estimator replay`` builds it
+   (``multiview.teleop.assembly.build_teleop``), publishing world-frame
    bodies (root position and orientation, 24 joints, pose, shape) over ZMQ at 50 Hz;
 3. subscribes like a robot controller would and prints a few messages, then the rate,
    the latency and the flags it saw.
@@ -35,8 +36,8 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
     ap.add_argument("--publish", default="tcp://127.0.0.1:*", help="ZMQ endpoint (default: a free loopback port)")
     args = ap.parse_args(argv)
 
-    from multiview.cli import build_parser
-    from multiview.cli.teleop import build_runtime
+    from multiview.teleop.assembly import build_teleop
+    from multiview.teleop.config import EstimatorConfig, FusionConfig, PublishConfig, SourceConfig, TeleopConfig
     from multiview.teleop.subscriber import StreamSubscriber
 
     seconds = 2.0 if args.quick else 10.0
@@ -50,9 +51,8 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
             synth_capture(capture, SynthCaptureConfig(cameras=2, people=1, frames=frames, fps=30.0, seed=1))
             print(f"simulated a two-camera capture of {frames} frames in {capture} "
                   "(a temporary folder, removed at exit; pass --capture DIR to replay your own)")
-        setup = build_runtime(build_parser().parse_args(
-            ["teleop", "--source", f"replay:{capture}", "--estimator", "replay", "--model", args.model,
-             "--publish", args.publish]))
+        setup = build_teleop(TeleopConfig(SourceConfig(f"replay:{capture}"), estimator=EstimatorConfig("replay"),
+                                          fusion=FusionConfig(model=args.model), publish=PublishConfig(args.publish)))
         rt = setup.runtime
         print(f"teleop: {setup.description}")
         received = []

@@ -149,7 +149,7 @@ def walking_capture(tmp_path_factory):
 
 def test_synthetic_capture_rig_within_thresholds(walking_capture):
     from multiview.capture import read_capture
-    from multiview.cli.calibrate import person_inputs
+    from multiview.person_inputs import person_inputs
 
     cap = read_capture(walking_capture.root, load_rig=False, progress=False)
     cams, dets, notes, _ = person_inputs(cap)
@@ -184,7 +184,7 @@ def test_cli_calibrate_person_writes_the_rig(walking_capture, tmp_path, capsys):
 
 def test_two_people_are_associated_across_views(tmp_path):
     from multiview.capture import read_capture
-    from multiview.cli.calibrate import person_inputs
+    from multiview.person_inputs import person_inputs
     from multiview.synth_capture import SynthCaptureConfig, synth_capture
 
     sc = synth_capture(tmp_path / "cap", SynthCaptureConfig(cameras=2, people=2, frames=90, seed=4, layout="packed"))
@@ -208,7 +208,7 @@ def test_mhr_predictions_go_through_the_bridge(tmp_path):
     from calib import Camera, Rig
     from calib.simulate import look_at
     from multiview.capture import CameraTrack, read_capture, write_capture
-    from multiview.cli.calibrate import person_inputs
+    from multiview.person_inputs import person_inputs
 
     d = np.load(MHR)
     v0 = d["pred_vertices"].astype(np.float64)  # camera frame of the source image, relative to cam_t
@@ -255,7 +255,7 @@ def test_mhr_predictions_go_through_the_bridge(tmp_path):
 def test_inputs_intrinsics_sources_and_errors(walking_capture):
     from calib.io import load_rig
     from multiview.capture import read_capture
-    from multiview.cli.calibrate import person_inputs
+    from multiview.person_inputs import person_inputs
 
     cap = read_capture(walking_capture.root, load_rig=False, progress=False)
     intr = load_rig(walking_capture.root / "rig.toml")

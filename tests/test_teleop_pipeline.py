@@ -56,12 +56,13 @@ def capture_and_model(tmp_path_factory):
 
 
 def _teleop(cap, model, extra: list[str]) -> list:
-    from multiview.cli.teleop import build_runtime
+    from multiview.cli.teleop import config_from_args
+    from multiview.teleop.assembly import build_teleop
     from multiview.teleop.subscriber import StreamSubscriber
 
     args = build_parser().parse_args(["teleop", "--source", f"replay:{cap}", "--model", model,
                                       "--publish", "tcp://127.0.0.1:*", *extra])
-    setup = build_runtime(args)
+    setup = build_teleop(config_from_args(args))
     rt = setup.runtime
     sub = StreamSubscriber(rt.publisher.endpoint)
     time.sleep(0.25)

@@ -198,7 +198,7 @@ def test_sonic_defaults_meet_sonics():
     parser = argparse.ArgumentParser()
     teleop_cli.register(parser.add_subparsers())  # the teleop options alone (no torch import)
     args = parser.parse_args(["teleop", "--source", "synthetic:1", "--protocol", "sonic-v3"])
-    assert args.publish is None  # resolved by default_endpoint(args.protocol) in build_runtime
+    assert args.publish is None  # resolved by default_endpoint(args.protocol) in build_teleop
     with StreamPublisher(PoseBuffer(), ENDPOINT, protocol="sonic-v3") as pub:
         with pytest.raises(AttributeError):
             pub.protocol = "sonic-v2"  # type: ignore[misc]

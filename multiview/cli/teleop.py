@@ -6,7 +6,6 @@ import argparse
 import json
 import logging
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 from multiview.cli import add_subcommand
@@ -15,119 +14,64 @@ from multiview.teleop.publisher import (
     PROTOCOLS,
     SONIC_DEFAULT_ENDPOINT,
     SONIC_PROTOCOLS,
-    default_endpoint,
 )
 
-ESTIMATORS = ("replay", "sam3d", "synthetic")
+ESTIMATORS = ("replay", "sam3d", "synthetic")  # the built-in names of multiview.teleop.registry.ESTIMATORS
 
 
-@dataclass
-class TeleopSetup:
-    """What :func:`build_runtime` assembled (the CLI runs it; tests and the demo reuse it)."""
-
-    runtime: object  # TeleopRuntime
-    rig: object  # calib.Rig
-    description: str
-    workdir: object = None  # tempfile.TemporaryDirectory holding a simulated capture, kept alive with the runtime
-    recorder: object = None  # SessionRecorder with --record
+def rig_output_path(args: argparse.Namespace) -> Path:
+    """Where ``--rig auto`` writes the calibrated rig: beside the stats, ``STATS_STEM.rig.toml``."""
+    stats = Path(args.stats_out or "teleop_stats.json")
+    return stats.with_name(stats.stem + ".rig.toml")
 
 
-def _load_rig(path: str | None, fallback=None):  # noqa: ANN001, ANN202 - calib.Rig | None
-    from calib import load_rig
+def config_from_args(args: argparse.Namespace):  # noqa: ANN201 - multiview.teleop.config.TeleopConfig
+    """The typed :class:`~multiview.teleop.config.TeleopConfig` of the parsed ``mvfuse teleop`` options."""
+    from dataclasses import replace
 
-    if path is not None:
-        return load_rig(path)
-    if fallback is None:
-        raise ValueError("--rig is required (the capture names no rig)")
-    return fallback
-
-
-def _pipeline(rig, topology: str, args: argparse.Namespace):  # noqa: ANN001, ANN202
-    from fusion_model.checkpoint import load_fusion_model
-    from multiview.bridge import TopologyBridge, mhr_bridge_for
-    from multiview.pipeline import FusionPipeline
-
-    fusion = load_fusion_model(args.model, args.body)
-    if topology == "body":
-        bridge = TopologyBridge.identity(fusion.body.num_vertices)
-    else:
-        # The given paths, else $MVFUSE_MHR_ASSETS for a non-stand-in body, else the shipped
-        # MHR -> stand-in map; a clear error says what to pass when none fits.
-        bridge = mhr_bridge_for(fusion.body, args.mhr_mapping, args.mhr_mesh)
-    return FusionPipeline(rig, fusion, bridge)
-
-
-def build_runtime(args: argparse.Namespace) -> TeleopSetup:
-    """Sources, estimator, fusion pipeline, publisher and runtime from the parsed options."""
-    from multiview.teleop.estimator import ReplayEstimator, Sam3dBodyEstimator
+    from multiview.teleop.config import (
+        AutoRig,
+        EstimatorConfig,
+        FusionConfig,
+        PublishConfig,
+        SourceConfig,
+        TeleopConfig,
+        parse_rig_spec,
+    )
     from multiview.teleop.filters import BodyFilterParams, OneEuroParams
-    from multiview.teleop.fuse import pipeline_fuse
-    from multiview.teleop.publisher import PoseBuffer, StreamPublisher
-    from multiview.teleop.runtime import RuntimeConfig, TeleopRuntime
-    from multiview.teleop.sources import ReplayFaults, capture_sources, live_sources, parse_source_spec
+    from multiview.teleop.runtime import RuntimeConfig
+    from multiview.teleop.sources import parse_source_spec
 
-    kind, items = parse_source_spec(args.source)
-    if args.estimator == "synthetic" and kind != "synthetic":
-        raise ValueError("--estimator synthetic gives the simulator's predictions of a simulated scene: "
-                         "use it with --source synthetic[:SECONDS]")
-    estimator_name = args.estimator or {"replay": "replay", "synthetic": "synthetic"}.get(kind, "sam3d")
-    workdir = None
-    if kind == "synthetic":
-        import tempfile
-
-        from multiview.synth_capture import SynthCaptureConfig, synth_capture
-
-        workdir = tempfile.TemporaryDirectory(prefix="mvfuse_teleop_synthetic_")
-        frames = max(2, int(round(float(items[0]) * 30.0)))
-        synth_capture(Path(workdir.name) / "capture", SynthCaptureConfig(cameras=2, people=1, frames=frames,
-                                                                          fps=30.0, seed=args.seed))
-        kind, items = "replay", [str(Path(workdir.name) / "capture")]
-    if kind == "replay":
-        from multiview.capture import read_capture
-
-        capture = read_capture(items[0], progress=False)
-        rig = _load_rig(args.rig, capture.rig)
-        missing = [n for n in rig.names if n not in capture.camera_names]
-        if missing:
-            raise ValueError(f"{items[0]}: the rig's cameras {missing} are not in the capture ({capture.camera_names})")
-        faults = ReplayFaults(jitter_s=args.jitter, drop_prob=args.drop, seed=args.seed)
-        by_name = {s.name: s for s in capture_sources(capture, speed=args.speed, loop=args.loop,
-                                                        faults={n: faults for n in capture.camera_names})}
-        sources = [by_name[n] for n in rig.names]
-        topology = capture.meta.topology
-    else:
-        rig = _load_rig(args.rig)
-        sources = live_sources(kind, items, rig.names)
-        capture = None
-        topology = "mhr"
-    if estimator_name in ("replay", "synthetic"):
-        if capture is None:
-            raise ValueError("--estimator replay needs --source replay:DIR (recorded predictions)")
-        estimator = ReplayEstimator.from_capture(capture, delay_s=args.estimator_delay)
-    else:
-        if args.sam3d_checkpoint is None:
-            raise ValueError("--estimator sam3d needs --sam3d-checkpoint (and --sam3d-mhr)")
-        estimator = Sam3dBodyEstimator.from_package(args.sam3d_checkpoint, args.sam3d_mhr,
-                                                    {c.name: c.K for c in rig}, device=args.device)
-    pipeline = _pipeline(rig, topology, args)
+    parse_source_spec(args.source)  # a clear error for a malformed spec before anything is loaded
+    rig = parse_rig_spec(args.rig)
+    if isinstance(rig, AutoRig):
+        rig = replace(rig, height_m=args.height, intrinsics=args.intrinsics, output=rig_output_path(args))
+    elif args.height is not None or args.intrinsics is not None:
+        raise ValueError("--height and --intrinsics are for --rig auto[:SECONDS] (a rig file holds both)")
     filt = None if args.no_filter else BodyFilterParams(
         position=OneEuroParams(args.filter_min_cutoff, args.filter_beta),
         rotation=OneEuroParams(args.filter_min_cutoff, args.filter_beta / 2))
-    config = RuntimeConfig(tolerance_s=args.tolerance, stale_after_s=args.stale_after, hold_s=args.hold, filter=filt)
-    endpoint = args.publish or default_endpoint(args.protocol)
-    pub = StreamPublisher(PoseBuffer(args.stale_after, args.hold), endpoint, rate_hz=args.rate, lag_s=args.lag,
-                          protocol=args.protocol, camera_names=tuple(rig.names), person=args.person)
-    recorder = None
-    if args.record is not None:
-        from multiview.teleop.recorder import SessionRecorder
+    return TeleopConfig(
+        source=SourceConfig(args.source, speed=args.speed, loop=args.loop, jitter_s=args.jitter,
+                            drop_prob=args.drop, seed=args.seed),
+        rig=rig,
+        estimator=EstimatorConfig(args.estimator, args.estimator_delay, args.sam3d_checkpoint, args.sam3d_mhr,
+                                  args.device),
+        fusion=FusionConfig(model=args.model, body=args.body, mhr_mapping=args.mhr_mapping, mhr_mesh=args.mhr_mesh),
+        publish=PublishConfig(args.publish, args.protocol, args.rate, args.lag, args.person),
+        runtime=RuntimeConfig(tolerance_s=args.tolerance, stale_after_s=args.stale_after, hold_s=args.hold,
+                              filter=filt),
+        record=args.record is not None,
+    )
 
-        recorder = SessionRecorder(tuple(rig.names), pipeline.body.kind, pipeline.body.fingerprint)
-    runtime = TeleopRuntime(sources, estimator, pipeline_fuse(pipeline), pub, config, on_sample=recorder,
-                            cam_from_world={c.name: c.R for c in rig})
-    desc = (f"{len(sources)} cameras {rig.names} from {args.source}, estimator {estimator_name}, "
-            f"{args.protocol} at {args.rate:g} Hz on {pub.endpoint} "
-            f"(lag {'auto' if args.lag is None else f'{args.lag * 1e3:.0f} ms'})")
-    return TeleopSetup(runtime, rig, desc, workdir, recorder)
+
+def _calibrated(cal) -> None:  # noqa: ANN001 - multiview.teleop.autorig.CalibratedRig
+    r = cal.result
+    rms = ", ".join(f"{n} {e:.2f} px" for n, e in r.camera_rms_px.items())
+    print(f"mvfuse teleop: rig calibrated from the person in {cal.seconds:.1f} s ({cal.frame_sets} frame sets, "
+          f"scale from {r.scale_source}, "
+          f"up from the {r.up_source}; reprojection RMS {rms}); fusing with it now"
+          + (f"; saved to {cal.path} (mvfuse view --rig {cal.path})" if cal.path else ""), file=sys.stderr, flush=True)
 
 
 def _lag(text: str) -> float | None:
@@ -153,7 +97,9 @@ def _run(args: argparse.Namespace) -> int:
         # SONIC's own PICO streamer sends one frame_index per 50 Hz policy step.
         print(f"mvfuse teleop: warning: SONIC's streamers send 50 Hz frames (its policy rate); at --rate "
               f"{args.rate:g} the robot may replay the motion at another speed", file=sys.stderr)
-    setup = build_runtime(args)
+    from multiview.teleop.assembly import build_teleop
+
+    setup = build_teleop(config_from_args(args), on_calibrated=_calibrated)
     print(f"mvfuse teleop: {setup.description}", file=sys.stderr)
     live = (lambda stats: print(f"[stats] {stats.live_line()}", file=sys.stderr, flush=True)) if args.stats else None
     summary = setup.runtime.run(args.duration, on_second=live)
@@ -166,6 +112,18 @@ def _run(args: argparse.Namespace) -> int:
         path = setup.recorder.save(args.record)
         print(f"mvfuse teleop: recorded {len(setup.recorder)} fused frames to {path} (mvfuse view / export read it)",
               file=sys.stderr)
+    live = setup.live_calibration
+    if live is not None:
+        cal = live.done
+        summary["rig_auto"] = None if cal is None else {
+            "path": None if cal.path is None else str(cal.path), "fused": live.calibrated is not None,
+            "frame_sets": cal.frame_sets, "calibration_s": cal.seconds, **cal.result.as_dict()}
+        if cal is None:
+            print("mvfuse teleop: --rig auto: the run ended before the rig was calibrated (all bodies were "
+                  "single-view); see the faults for why", file=sys.stderr)
+        elif live.calibrated is None:
+            print(f"mvfuse teleop: --rig auto: the rig was calibrated ({cal.path or 'not saved'}) as the run "
+                  "ended, before any frame was fused with it", file=sys.stderr)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -181,8 +139,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         sub, "teleop", "fuse live cameras and stream the bodies at a fixed rate over ZMQ",
         "mvfuse teleop --source synthetic:20 --publish tcp://127.0.0.1:5556 --stats   "
         "(then: mvfuse listen tcp://127.0.0.1:5556; for a SONIC robot: mvfuse teleop --source synthetic:20 "
-        "--protocol sonic-v3, then mvfuse listen --protocol sonic)")
-    p.add_argument("--rig", help="rig file (any format `mvfuse rig formats` lists); default: the capture's rig")
+        "--protocol sonic-v3, then mvfuse listen --protocol sonic)\n"
+        "  mvfuse teleop --source synthetic:20 --rig auto:10 --stats   (no rig file: the cameras calibrated from "
+        "the person in the first 10 s, written to teleop_stats.rig.toml)")
+    p.add_argument("--rig", metavar="RIG|auto[:SECONDS]",
+                   help="rig file (any format `mvfuse rig formats` lists; default: the capture's rig), or auto[:SECONDS]: "
+                        "calibrate the cameras from the person in the first SECONDS (default 10) of predictions, "
+                        "publishing camera 0's bodies flagged single_view until then; the rig is saved beside the "
+                        "stats (STATS_STEM.rig.toml, default teleop_stats.rig.toml)")
+    p.add_argument("--height", type=float, default=None, metavar="METRES",
+                   help="--rig auto: the person's standing height, for an exact scale (default: the predictions' depth)")
+    p.add_argument("--intrinsics", default=None, metavar="RIG",
+                   help="--rig auto: a rig file with the cameras' intrinsics (poses ignored; default: the "
+                        "predictions' focal length and the image centre)")
     p.add_argument("--source", required=True,
                    help="replay:DIR (a capture, at its real pace) | camera:0,1 (device indices or RTSP URLs) | "
                         "video:A.mp4,B.mp4 | realsense:SERIAL0,SERIAL1 | synthetic[:SECONDS] (a simulated "

@@ -84,12 +84,13 @@ _SAM3D_HELP = (
 class Sam3dBodyEstimator:
     """SAM 3D Body / Fast SAM 3D Body on live frames.
 
-    Expects ``predict(image_rgb [H, W, 3] uint8, K [3, 3]) -> list[dict]``: the
+    Expects ``predict(image_rgb [H, W, 3] uint8, K [3, 3] | None) -> list[dict]``: the
     estimator's per-person dicts (``pred_vertices`` [18439, 3], ``pred_cam_t``,
     ``pred_keypoints_3d``, ``pred_keypoints_2d``, ``bbox``, ``focal_length``), as
     ``SAM3DBodyEstimator.process_one_image`` returns them. Passing the rig's
     intrinsics ``K`` makes the predictions use the calibrated focal length instead of
-    a guessed field of view. Each dict is validated (:func:`view_from_dict`); a
+    a guessed field of view; ``None`` for a camera (``--rig auto`` without ``--intrinsics``) lets
+    the estimator guess it, and the live calibration reads the ``focal_length`` it used. Each dict is validated (:func:`view_from_dict`); a
     malformed one (NaN, wrong shape) raises, and the runtime skips that frame set.
 
     The cameras of a set run one after the other on one model: the model holds the
@@ -99,13 +100,13 @@ class Sam3dBodyEstimator:
     (``Sam3dBodyEstimator(lambda image, K: fast_model(image, K), intrinsics)``).
     """
 
-    def __init__(self, predict: Callable[[np.ndarray, np.ndarray], Sequence[Mapping[str, Any]]],
-                 intrinsics: Mapping[str, np.ndarray]) -> None:
+    def __init__(self, predict: Callable[[np.ndarray, np.ndarray | None], Sequence[Mapping[str, Any]]],
+                 intrinsics: Mapping[str, np.ndarray | None]) -> None:
         self.predict = predict
-        self.intrinsics = {k: np.asarray(v, dtype=np.float64) for k, v in intrinsics.items()}
+        self.intrinsics = {k: None if v is None else np.asarray(v, dtype=np.float64) for k, v in intrinsics.items()}
 
     @classmethod
-    def from_package(cls, checkpoint: str, mhr_path: str, intrinsics: Mapping[str, np.ndarray],
+    def from_package(cls, checkpoint: str, mhr_path: str, intrinsics: Mapping[str, np.ndarray | None],
                      device: str | None = None) -> "Sam3dBodyEstimator":
         """Load SAM 3D Body from its installed ``sam_3d_body`` package (see the module doc).
 
@@ -127,7 +128,9 @@ class Sam3dBodyEstimator:
         model, cfg = sam.load_sam_3d_body(checkpoint, device=dev, mhr_path=mhr_path)
         est = sam.SAM3DBodyEstimator(sam_3d_body_model=model, model_cfg=cfg)
 
-        def predict(image: np.ndarray, K: np.ndarray) -> Sequence[Mapping[str, Any]]:
+        def predict(image: np.ndarray, K: np.ndarray | None) -> Sequence[Mapping[str, Any]]:
+            if K is None:  # its own field-of-view guess
+                return est.process_one_image(image)
             cam_int = torch.as_tensor(K, dtype=torch.float32, device=dev)[None]
             return est.process_one_image(image, cam_int=cam_int)
 

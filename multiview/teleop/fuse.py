@@ -10,7 +10,8 @@ timestamp, and returns the fused people as world-frame :class:`PersonState` s.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -19,7 +20,12 @@ from multiview.predictions import View
 from multiview.teleop.schema import PersonState
 
 if TYPE_CHECKING:
+    from calib import Rig
+    from fusion_model.body import BodyModel
+    from fusion_model.fusion import FusionModel
+    from multiview.bridge import TopologyBridge
     from multiview.pipeline import FusionPipeline
+    from multiview.teleop.config import FusionConfig
 
 FuseFn = Callable[[Sequence[Sequence[View]], float], Sequence[PersonState]]
 """``fuse(views_per_camera, timestamp_s) -> people`` (see module doc)."""
@@ -72,3 +78,50 @@ def pipeline_fuse(pipeline: "FusionPipeline") -> FuseFn:
                 for p in pipeline.fuse_frame(views, timestamp)]
 
     return fuse
+
+
+class FusionEngine(Protocol):
+    """A loaded fusion (weights, body model, topology bridge) that fuses for any rig.
+
+    ``fuse_fn(rig)`` is called once per rig: at start with a rig file, and again when the rig is
+    calibrated live (``--rig auto``); it must be cheap next to loading the weights.
+    """
+
+    @property
+    def body(self) -> "BodyModel":
+        """The body model the fused poses are for (its ``kind`` and ``fingerprint`` go into recordings)."""
+
+    def fuse_fn(self, rig: "Rig") -> FuseFn:
+        """A fresh per-frame fuser (with its own identity tracker) for the cameras of ``rig``, in its order."""
+
+
+@dataclass(frozen=True)
+class TorchEngine:
+    """The :class:`~multiview.pipeline.FusionPipeline` in eager torch (engine ``"torch"``)."""
+
+    fusion: "FusionModel"
+    bridge: "TopologyBridge"
+
+    @classmethod
+    def load(cls, config: "FusionConfig", topology: str) -> "TorchEngine":
+        """Weights and body model from ``config``; the bridge for ``topology`` (``"body"``: identity;
+        ``"mhr"``: the given MHR map, else ``$MVFUSE_MHR_ASSETS`` for a non-stand-in body, else the
+        shipped MHR -> stand-in map; a clear error says what to pass when none fits)."""
+        from fusion_model.checkpoint import load_fusion_model
+        from multiview.bridge import TopologyBridge, mhr_bridge_for
+
+        fusion = load_fusion_model(config.model, config.body)
+        if topology == "body":
+            bridge = TopologyBridge.identity(fusion.body.num_vertices)
+        else:
+            bridge = mhr_bridge_for(fusion.body, config.mhr_mapping, config.mhr_mesh)
+        return cls(fusion, bridge)
+
+    @property
+    def body(self) -> "BodyModel":
+        return self.fusion.body
+
+    def fuse_fn(self, rig: "Rig") -> FuseFn:
+        from multiview.pipeline import FusionPipeline
+
+        return pipeline_fuse(FusionPipeline(rig, self.fusion, self.bridge))

@@ -118,13 +118,16 @@ class TeleopRuntime:
         cam_from_world: per camera name its rotation ``R`` (``x_cam = R x_world + t``); with it,
             frames that carry IMU gravity (RealSense) are checked against the world's -z once per
             camera, and a tilt over ``level_tolerance_deg`` is reported (the rig is not level).
+        on_frame_set: called with every frame set before its estimate, from the work thread
+            (e.g. :meth:`~multiview.teleop.autorig.LiveCalibration.observe`).
     """
 
     def __init__(self, sources: Sequence[FrameSource], estimator: Estimator, fuse: FuseFn,
                  publisher: StreamPublisher, config: RuntimeConfig = RuntimeConfig(),
                  stats: RuntimeStats | None = None,
                  on_sample: Callable[[FusedSample], None] | None = None,
-                 cam_from_world: dict[str, np.ndarray] | None = None, level_tolerance_deg: float = 5.0) -> None:
+                 cam_from_world: dict[str, np.ndarray] | None = None, level_tolerance_deg: float = 5.0,
+                 on_frame_set: Callable[[FrameSet], None] | None = None) -> None:
         if not sources:
             raise ValueError("the runtime needs at least one camera source")
         self.sources = list(sources)
@@ -134,6 +137,7 @@ class TeleopRuntime:
         self.estimator = estimator
         self.fuse = fuse
         self.on_sample = on_sample
+        self.on_frame_set = on_frame_set
         self.cam_from_world = dict(cam_from_world or {})
         self.level_tolerance_deg = level_tolerance_deg
         self.gravity_tilt_deg: dict[str, float] = {}
@@ -220,6 +224,14 @@ class TeleopRuntime:
                                      "world's -z: the world frame is not level (calib.world_from_gravity fixes it)")
         return angle
 
+    def world_changed(self, cam_from_world: dict[str, np.ndarray]) -> None:
+        """The rig's world frame changed (a live calibration): re-check IMU gravity against it and
+        restart the live filter, which would otherwise glide from the old world's poses to the new.
+        Call from the work thread (e.g. from the fuse step), between two frame sets."""
+        self.cam_from_world = dict(cam_from_world)
+        self.gravity_tilt_deg = {}
+        self.filter = LiveFilter(self.config.filter, reset_after_s=self.config.hold_s)
+
     # -- sync thread --------------------------------------------------------------
     def _emit(self, sets: list[FrameSet]) -> None:
         now = time.monotonic()
@@ -267,6 +279,8 @@ class TeleopRuntime:
 
     def process(self, fs: FrameSet) -> FusedSample | None:
         """Estimate, fuse and filter one frame set into the buffer (the work thread's step)."""
+        if self.on_frame_set is not None:
+            self.on_frame_set(fs)
         t0 = time.perf_counter()
         try:
             predictions = self.estimator.estimate(fs.frames)
