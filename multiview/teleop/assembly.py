@@ -70,6 +70,7 @@ def build_teleop(config: TeleopConfig,
 
     kind, _, args = config.source.spec.partition(":")
     open_sources = lookup(SOURCES, "source kind (--source KIND:ARGS)", kind)
+    load_engine = lookup(ENGINES, "fusion engine", config.fusion.engine)
     if config.estimator.name == "synthetic" and kind != "synthetic":
         raise ValueError("--estimator synthetic gives the simulator's predictions of a simulated scene: "
                          "use it with --source synthetic[:SECONDS]")
@@ -85,7 +86,7 @@ def build_teleop(config: TeleopConfig,
     K = {n: (intrinsics[n].K if intrinsics is not None and n in intrinsics.names else None) for n in names}
     estimator_name = config.estimator.name or src.default_estimator
     estimator = lookup(ESTIMATORS, "estimator", estimator_name)(config.estimator, src, K)
-    engine = lookup(ENGINES, "fusion engine", config.fusion.engine)(config.fusion, src.topology)
+    engine = load_engine(config.fusion, src.topology)
 
     p = config.publish
     pub = StreamPublisher(PoseBuffer(config.runtime.stale_after_s, config.runtime.hold_s),
