@@ -1,5 +1,8 @@
 """Live two-camera teleop: capture -> sync -> estimate -> fuse -> filter -> fixed-rate ZMQ stream.
 
+Assembled from a typed :class:`TeleopConfig` by :func:`build_teleop`; sources, estimators and fusion
+engines by name (:func:`register_source`, :func:`register_estimator`, :func:`register_engine`).
+
 See docs/stream_schema.md for the message format and ``mvfuse teleop --help``.
 """
 
@@ -12,6 +15,20 @@ from fusion_model._lazy import lazy_exports
 # Lazy: the CLI's argument parsers need the endpoint and protocol constants, not the estimator,
 # torch and the fusion model behind it (``mvfuse --help`` would pay seconds for them).
 _EXPORTS: dict[str, str] = {
+    "AutoRig": "multiview.teleop.config",
+    "EstimatorConfig": "multiview.teleop.config",
+    "FusionConfig": "multiview.teleop.config",
+    "PublishConfig": "multiview.teleop.config",
+    "SourceConfig": "multiview.teleop.config",
+    "TeleopConfig": "multiview.teleop.config",
+    "TeleopSetup": "multiview.teleop.assembly",
+    "build_teleop": "multiview.teleop.assembly",
+    "LiveCalibration": "multiview.teleop.autorig",
+    "FusionEngine": "multiview.teleop.fuse",
+    "TorchEngine": "multiview.teleop.fuse",
+    "register_engine": "multiview.teleop.registry",
+    "register_estimator": "multiview.teleop.registry",
+    "register_source": "multiview.teleop.registry",
     "Estimator": "multiview.teleop.estimator",
     "ReplayEstimator": "multiview.teleop.estimator",
     "Sam3dBodyEstimator": "multiview.teleop.estimator",
@@ -46,6 +63,20 @@ __getattr__ = lazy_exports(__name__, _EXPORTS)
 
 
 if TYPE_CHECKING:
+    from multiview.teleop.config import AutoRig as AutoRig
+    from multiview.teleop.config import EstimatorConfig as EstimatorConfig
+    from multiview.teleop.config import FusionConfig as FusionConfig
+    from multiview.teleop.config import PublishConfig as PublishConfig
+    from multiview.teleop.config import SourceConfig as SourceConfig
+    from multiview.teleop.config import TeleopConfig as TeleopConfig
+    from multiview.teleop.assembly import TeleopSetup as TeleopSetup
+    from multiview.teleop.assembly import build_teleop as build_teleop
+    from multiview.teleop.autorig import LiveCalibration as LiveCalibration
+    from multiview.teleop.fuse import FusionEngine as FusionEngine
+    from multiview.teleop.fuse import TorchEngine as TorchEngine
+    from multiview.teleop.registry import register_engine as register_engine
+    from multiview.teleop.registry import register_estimator as register_estimator
+    from multiview.teleop.registry import register_source as register_source
     from multiview.teleop.estimator import Estimator as Estimator
     from multiview.teleop.estimator import ReplayEstimator as ReplayEstimator
     from multiview.teleop.estimator import Sam3dBodyEstimator as Sam3dBodyEstimator
