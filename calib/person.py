@@ -20,8 +20,9 @@ that every camera sees at once. Pipeline (intrinsics given; poses ``cam_from_wor
    observations far off after the first pass are dropped and the adjustment re-run.
 4. **Scale** from the predictions' own depth (median ratio of monocular to triangulated depth), or
    exactly from a known standing height.
-5. **World frame** from the body: z up from the floor plane through the feet over time (or the
-   torso's axis when the feet do not span a plane), floor at z = 0 (lowest surface point under the
+5. **World frame** from the body: z up from the floor plane through the feet over time (for a walk
+   along a line: the floor's tilt along the walk, the torso's mean axis across it; the torso's
+   axis alone when the feet do not span a plane), floor at z = 0 (lowest surface point under the
    feet when surface points are given), origin under the person's mean position, x toward camera 0
    in the floor plane (``world_origin = "floor"``).
 
@@ -467,7 +468,8 @@ class PersonCalibration:
         estimated_height_m: the person's standing height measured on the result (NaN if unknown).
         frame_heights_m: ``(F,)`` per person-frame, the head top's height above the floor, metres
             (before any ``height_m`` rescaling).
-        up_source: ``"floor plane"`` (the feet over time) or ``"body axis"`` (the torso).
+        up_source: ``"floor plane"`` (the feet over time), ``"floor along the walk, torso across
+            it"`` (a walk along a line) or ``"body axis"`` (the torso).
         trajectory: ``(F, 3)`` world positions of the first keypoint (the pelvis) per used frame and person.
         motion_extent_m: ``(3,)`` spread (std) of the pelvis trajectory along its principal axes, metres.
         edges: the pairwise consensus poses; tree: spanning-tree ``(parent, child)`` names.
@@ -554,7 +556,8 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
                           neck_keypoint: int = SMPL_NECK, loss_px: float = 3.0,
                           min_motion_m: float = 0.25, require_all: bool = False,
                           refine: str = "bodies", use_both_feet: bool = True,
-                          height_percentile: float = 90.0) -> PersonCalibration:
+                          height_percentile: float = 90.0, across_walk: str = "auto",
+                          min_walk_width_m: float = 0.1) -> PersonCalibration:
     """Camera poses of ``cameras`` from people seen by them (see module doc).
 
     Args:
@@ -569,7 +572,7 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
         floor_keypoints: the keypoints nearest the sole; per frame the lower one is taken to stand
             on the floor, and a plane through them over time gives up.
         min_floor_spread_m: the floor plane is used when those points spread at least this much (std,
-            metres) along their second axis; else up is the torso's mean axis (warned).
+            metres) along their main axis; else up is the torso's mean axis (warned).
         loss_px: Cauchy loss scale of the 2D-only (``refine="colmap"``) adjustment, pixels.
         min_motion_m: warn when the pelvis trajectory spreads less than this (std along its first
             principal axis, metres): the person hardly moved and the poses are poorly constrained.
@@ -579,6 +582,10 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
             per-frame noise).
         use_both_feet: fit the floor to every sole keypoint near the plane of the lower ones (both
             feet in double support), not only the lower foot per frame.
+        across_walk: ``"floor"``: up is the floor plane's normal; ``"torso"``: up keeps the floor
+            plane's tilt along the walking direction (the pelvis trajectory's main axis) and takes
+            the tilt across it from the torso's mean axis; ``"auto"``: the torso when the pelvis trajectory is narrower than
+            ``min_walk_width_m`` (std across its main axis, metres: a walk along a line), else the floor.
         refine: ``"bodies"`` (default: :func:`adjust_with_bodies`, 2D keypoints and the monocular
             bodies' shape), ``"colmap"`` (pycolmap's 2D-only bundle adjustment, for keypoints from an
             independent 2D detector) or ``"none"`` (the pairwise first estimate).
@@ -586,6 +593,8 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
     Returns:
         :class:`PersonCalibration`.
     """
+    if across_walk not in ("auto", "floor", "torso"):
+        raise ValueError(f"across_walk must be 'auto', 'floor' or 'torso', got '{across_walk}'")
     names = [c.name for c in cameras]
     missing = sorted(set(names) - set(detections))
     if missing:
@@ -767,7 +776,7 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
         c = low.mean(0)
         _, S, Vt = np.linalg.svd(low - c, full_matrices=False)
         n = Vt[2] * np.sign(Vt[2] @ body_up)
-        if S[1] / np.sqrt(len(low)) >= min_floor_spread_m and rotation_angle_deg(_rot_between(n, body_up)) < 20:
+        if S[0] / np.sqrt(len(low)) >= min_floor_spread_m and rotation_angle_deg(_rot_between(n, body_up)) < 20:
             # Least squares plane, refit on the sole keypoints near it: both feet when both stand on
             # the floor (the stance width is what pins the roll about the walking direction), none in
             # a hop.
@@ -783,6 +792,24 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
                     tol = max(2.5 * float(np.median(ref)), 0.01)
                     pts_f = allsole[np.abs((allsole - c) @ n) <= tol]
             up, up_source = n, "floor plane"
+            # A walk along a line pins the floor's tilt along it only: across it, the feet's lateral
+            # spread (the stance width) is all there is, and the foot keypoints' height errors (5-7
+            # cm per frame) tilt the plane by degrees about the walking direction. Then up keeps
+            # the floor's tilt along the walk and takes the tilt across it from the torso's mean
+            # axis (it leans forward in a walk, not sideways on average). Measured on the 2-camera
+            # seed-2 capture: 2.2 deg (floor plane 3.7); on its error-free version 0.4 (0.9).
+            # Not the pelvis path for the tilt along the walk: triangulated from two cameras its
+            # height drifts with the distance (3.3 deg on the seed-5 capture, the floor 0.6).
+            pel = P3[ok3[:, pelvis_keypoint], pelvis_keypoint]
+            flat = pel - np.outer(pel @ n, n)
+            _, Sp, Vp = np.linalg.svd(flat - flat.mean(0), full_matrices=False)
+            width = Sp[1] / np.sqrt(max(len(pel), 1))
+            if across_walk == "torso" or (across_walk == "auto" and width < min_walk_width_m):
+                along = Vp[0] - (Vp[0] @ n) * n  # the walk's direction in the floor plane
+                along /= np.linalg.norm(along)
+                up = body_up - (body_up @ along) * along
+                up /= np.linalg.norm(up)
+                up_source = "floor along the walk, torso across it"
     # -- floor height and standing height ------------------------------------------------------------
     floor_h, top_h = [], []
     for pi, (t, members) in enumerate(persons):

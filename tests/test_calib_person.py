@@ -122,6 +122,32 @@ def test_noise_free_bodies_give_the_rig_exactly():
     assert abs(rig_errors(res2.rig, truth)["scale"] - 1.1) < 2e-3
 
 
+def test_a_walk_along_a_line_takes_the_tilt_across_it_from_the_torso():
+    """Walking back and forth along a line, foot keypoints a few cm off per frame (as a monocular
+    estimator's are) tilt the floor plane through them about the walking direction; an upright
+    torso is level across it (along it the floor's tilt stays: 60 frames of 3 cm errors)."""
+    truth = ring_rig(3, radius_m=3.5, spread_deg=200, rng=np.random.default_rng(4))
+    J = _rest_joints()
+    T = 60
+    rng = np.random.default_rng(5)
+    y = 1.2 * np.sin(np.linspace(0, 4 * np.pi, T))  # back and forth along y (facing it), 0.85 m std
+    world = J[None] + np.stack([np.zeros(T), y, np.zeros(T)], 1)[:, None]
+    world[:, [7, 8, 10, 11], 2] += rng.normal(0, 0.03, (T, 4))  # the feet's per-frame height errors
+    dets = {}
+    for cam in truth:
+        pc = cam.to_cam(world)
+        kp = cam.project_cam(pc.reshape(-1, 3)).reshape(T, 24, 2)
+        dets[cam.name] = PersonDetections(pc[:, None], kp[:, None], np.ones((T, 1), bool))
+    cams = [c.with_pose(np.eye(3), np.zeros(3)) for c in truth]
+    auto = calibrate_from_people(cams, dets)
+    floor = calibrate_from_people(cams, dets, across_walk="floor")
+    assert auto.up_source == "floor along the walk, torso across it" and floor.up_source == "floor plane"
+    g_auto, g_floor = rig_errors(auto.rig, truth)["gravity_deg"], rig_errors(floor.rig, truth)["gravity_deg"]
+    assert g_auto < 0.5 and g_floor > 2 * g_auto, (g_auto, g_floor)
+    with pytest.raises(ValueError, match="across_walk"):
+        calibrate_from_people(cams, dets, across_walk="sideways")
+
+
 def test_standing_still_warns_and_a_camera_without_people_is_reported():
     truth = ring_rig(3, radius_m=3.5, spread_deg=200, rng=np.random.default_rng(3))
     dets, _ = _clean_detections(truth, T=20, still=True)
