@@ -1,6 +1,6 @@
 """``mvfuse teleop --rig auto``: the rig calibrated from the person during a live run, end to end.
 
-A synthetic two-camera capture (SAM 3D Body-level errors, known rig) replayed at its real pace:
+A synthetic two-camera capture (SAM 3D Body-level errors, known rig) replayed at half its pace:
 until the calibration the stream carries camera 0's bodies flagged single-view, then fused bodies;
 the rig written beside the stats is the true one within the person calibration's thresholds.
 """
@@ -66,7 +66,9 @@ def test_live_calibration_then_fusion(walking_capture, tmp_path):
     from test_teleop_runtime import collect
 
     out = tmp_path / "teleop_stats.rig.toml"
-    cfg = TeleopConfig(SourceConfig(f"replay:{walking_capture.root}", loop=True),
+    # Half the real pace: the work thread (about 35 ms a set with the shipped fit network on a loaded
+    # 2-core machine) then keeps up with every set, so the window holds all 300 frames of 10 s.
+    cfg = TeleopConfig(SourceConfig(f"replay:{walking_capture.root}", speed=0.5, loop=True),
                        rig=AutoRig(seconds=10.0, output=out), fusion=FusionConfig(model=fusion_weights()),
                        publish=PublishConfig("tcp://127.0.0.1:*"), record=True)
     switched = []
@@ -89,24 +91,22 @@ def test_live_calibration_then_fusion(walking_capture, tmp_path):
             th.join()
     assert switched, f"not calibrated within 90 s; faults {rt.stats.faults.counts}"
     cal = live.calibrated
-    # The rig: written beside the stats, near the true one. Which sets the busy work thread drops
-    # (it keeps up with 20-30 of the 30 per second on a loaded 2-core machine) varies from run to
-    # run; the bounds are those of 200 frames of this capture (tests/test_calib_person.py: all 300
-    # frames give 0.74 deg, 1.2 cm, 0.3 %). Measured: every set of the first 10 s (298) gave
-    # 0.78 deg and 1.0 cm; a run that dropped about a third of them 1.28 deg and 2.3 cm.
+    # The rig: written beside the stats, the true one within the issue's thresholds (the same
+    # frames offline, tests/test_calib_person.py: 0.74 deg, 1.2 cm, 0.3 %; fed every set of this
+    # window directly: 0.78 deg, 1.0 cm).
     assert cal.path == out and load_rig(out).names == ["cam0", "cam1"]
     e = rig_errors(load_rig(out), walking_capture.rig)
-    assert cal.frame_sets > 150, cal.frame_sets
-    assert max(e["relative_rotation_deg"].values()) < 2.0, e
+    assert cal.frame_sets > 270, cal.frame_sets
+    assert max(e["relative_rotation_deg"].values()) < 1.0, e
     assert max(e["center_m"].values()) < 0.03, e
     assert abs(e["scale"] - 1) < 0.05, e
-    assert e["gravity_deg"] < 6.0, e  # the person calibration's known gravity miss (docs/calibration.md)
+    assert e["gravity_deg"] < 3.0, e  # 2.2 deg: the person calibration's known gravity miss (docs/calibration.md)
     # The stream: single-view bodies from camera 0 before, fused bodies after the switch.
     with_people = [r for r in got if r.message.people]
     before = [r for r in with_people if r.recv_time < switched[0]]
     # After it, once the provisional ids are no longer held (hold_s 0.5 s) and the lag has passed.
     after = [r for r in with_people if r.recv_time > switched[0] + 1.0]
-    assert len(before) > 100 and len(after) > 30, (len(before), len(after))
+    assert len(before) > 300 and len(after) > 30, (len(before), len(after))
     assert all(p.single_view and p.view_weights[1] == 0 for r in before for p in r.message.people)
     flags = [(p.person_id, p.single_view, p.stale) for r in after for p in r.message.people]
     assert np.mean([not sv for _, sv, _ in flags]) > 0.9, flags[:40]
