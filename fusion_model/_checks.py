@@ -34,8 +34,9 @@ def check_shape(x: Array, spec: Sequence[int | str], name: str = "array") -> Non
     named: dict[str, int] = {}
     for s, n in zip(tail, shape[len(shape) - len(tail):]):
         # The message is built only on failure: this runs on every live frame.
-        if (s != n) if isinstance(s, int) else (named.setdefault(s, n) != n):
-            _shape_error(shape, spec, name, None if isinstance(s, int) else s)
+        # Sizes may be symbolic (torch.SymInt) while a graph is exported: only names are hashed.
+        if (named.setdefault(s, n) != n) if isinstance(s, str) else (s != n):
+            _shape_error(shape, spec, name, s if isinstance(s, str) else None)
 
 
 def _shape_error(shape: tuple[int, ...], spec: Sequence[int | str], name: str, differs: str | None = None) -> None:

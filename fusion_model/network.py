@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from fusion_model._checks import check_shape
+from fusion_model.linalg import exporting
 from fusion_model.root import ray_fusion_maps
 from fusion_model.rotations import rot6d_to_matrix
 from fusion_model.skeleton import NUM_BODY_JOINTS
@@ -233,7 +234,7 @@ class FusionNet(nn.Module):
     def pool(feat: torch.Tensor, logits: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Masked softmax pooling: (pooled ``[B, F]``, weights ``[B, V]``, masked logits ``[B, V]``)."""
         mask = mask.bool()
-        if not bool(mask.any(dim=1).all()):
+        if not exporting() and not bool(mask.any(dim=1).all()):
             raise ValueError("view mask: every row needs at least one available view")
         logits = logits.masked_fill(~mask, float("-inf"))
         weights = torch.softmax(logits, dim=1)

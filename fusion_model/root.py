@@ -12,6 +12,7 @@ import torch
 
 from fusion_model._checks import check_shape
 from fusion_model.body.lbs import _constants
+from fusion_model.linalg import inv_3x3, solve_3x3
 
 
 def camera_centres(cam_R: torch.Tensor, cam_t: torch.Tensor) -> torch.Tensor:
@@ -72,7 +73,7 @@ def intersect_rays(
         # (With it, A is positive definite whenever a view is available.)
         ok = ok & (torch.linalg.eigvalsh(A)[:, 0] > 1e-6 * w_sum)
     A_safe = torch.where(ok[:, None, None], A, eye)
-    X = torch.linalg.solve(A_safe, b[..., None])[..., 0]
+    X = solve_3x3(A_safe, b)
     return torch.where(ok[:, None], X, fallback)
 
 
@@ -96,4 +97,4 @@ def ray_fusion_maps(dirs: torch.Tensor, mask: torch.Tensor, shrink: float | torc
     eye = _constants(dirs.dtype, dirs.device)[0]
     W = mask[..., None, None].to(dirs.dtype) * (eye - shrink * dirs[..., :, None] * dirs[..., None, :])
     ok = mask.sum(1) >= 2
-    return torch.matmul(W, torch.linalg.inv(torch.where(ok[:, None, None], W.sum(1), eye))[:, None]), ok
+    return torch.matmul(W, inv_3x3(torch.where(ok[:, None, None], W.sum(1), eye))[:, None]), ok

@@ -18,6 +18,8 @@ from __future__ import annotations
 import roma
 import torch
 
+from fusion_model.linalg import cofactors_3x3, exporting
+
 __all__ = [
     "matrix_to_rot6d", "rot6d_to_matrix", "axis_angle_to_matrix", "matrix_to_axis_angle",
     "quat_wxyz_to_matrix", "matrix_to_quat_wxyz", "axis_angle_to_quat_wxyz",
@@ -85,31 +87,30 @@ def _svd_nearest_rotation(M: torch.Tensor) -> torch.Tensor:
     return U @ Vh
 
 
-def nearest_rotation(M: torch.Tensor, iterations: int = 4) -> torch.Tensor:
+def nearest_rotation(M: torch.Tensor, iterations: int = 6) -> torch.Tensor:
     """``(*, 3, 3)`` matrices -> the nearest rotations (Frobenius norm; ``roma.special_procrustes``).
 
     Newton's iteration for the polar factor, ``X <- (X + X^-T) / 2`` from ``M / det(M)^(1/3)``
     (Higham 1986), with the inverse transpose in closed form (cofactors: cross products of the
-    columns): quadratic convergence, so 4 steps reach float precision for the near-rotations a
-    fit produces, and about 30 elementwise ops replace a batched SVD (5x faster for 256 x 22
-    matrices) that was 18 % of the closed-form fit's time (``fusion_model/surface_fit.py``).
-    Matrices that are not near a rotation (``det <= 0``: a reflection, a degenerate or zero
-    matrix; or not converged, badly conditioned) take the SVD with the sign fix instead.
+    columns): quadratic convergence, so 6 steps reach float precision for matrices up to a
+    condition number of about 10 (a noisy view's worst part fits reach 6; 4 steps stopped short
+    there and sent whole batches to the SVD), and about 40 elementwise ops replace a batched SVD
+    (5x faster for 256 x 22 matrices). Matrices that are not near a rotation (``det <= 0``: a
+    reflection, a degenerate or zero matrix; or not converged, badly conditioned) take the SVD
+    with the sign fix instead; in an export (no SVD operator in ONNX) they take the
+    Gram-Schmidt rotation of their first two columns, a rotation but not the nearest one.
     """
-    def cofactor_t(X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        a, b, c = X[..., 0], X[..., 1], X[..., 2]
-        cof = torch.stack([torch.linalg.cross(b, c), torch.linalg.cross(c, a), torch.linalg.cross(a, b)], dim=-1)
-        return cof, (a * cof[..., 0]).sum(-1)                 # X^-T = cof / det
-
-    cof, det = cofactor_t(M)
+    cof, det = cofactors_3x3(M)
     ok = det > 1e-12 * M.pow(2).sum((-1, -2)).pow(1.5).clamp_min(1e-30)
     scale = det.clamp_min(1e-30).pow(1.0 / 3.0)[..., None, None]
     X = M / scale
     for i in range(iterations):
-        cof, det = (cof / scale.pow(2), det / scale[..., 0, 0].pow(3)) if i == 0 else cofactor_t(X)
+        cof, det = (cof / scale.pow(2), det / scale[..., 0, 0].pow(3)) if i == 0 else cofactors_3x3(X)
         X = 0.5 * (X + cof / det[..., None, None])
     eye = torch.eye(3, dtype=M.dtype, device=M.device)
     ok = ok & ((X.transpose(-1, -2) @ X - eye).abs().amax((-1, -2)) < 1e-4)
+    if exporting():
+        return torch.where(ok[..., None, None], X, roma.special_gramschmidt(M[..., :2]))
     if not bool(ok.all()):
         X = torch.where(ok[..., None, None], X, _svd_nearest_rotation(M))
     return X

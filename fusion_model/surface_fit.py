@@ -29,12 +29,16 @@ import torch
 from torch import nn
 
 from fusion_model._checks import check_shape
+from fusion_model.body.lbs import KinematicTree, _select
+from fusion_model.linalg import solve_spd
 from fusion_model.rotations import nearest_rotation
 from fusion_model.skeleton import NUM_BODY_JOINTS, NUM_JOINTS, PARENTS
 
 POSED_PARTS = 1 + NUM_BODY_JOINTS
 """Parts whose rotation is estimated: the root and the 21 body joints (the hands, joints 22
 and 23, keep their wrists' rotation, as SMPL's 21-joint body pose does)."""
+
+_BODY_TREE = KinematicTree.from_parents(tuple(PARENTS[:POSED_PARTS]))
 
 
 @dataclass(frozen=True)
@@ -71,11 +75,19 @@ def local_from_part_rotations(part_rotations: torch.Tensor) -> torch.Tensor:
 def part_rotations_from_local(global_orient: torch.Tensor, body_pose: torch.Tensor) -> torch.Tensor:
     """``(*, 3, 3)`` root rotation and ``(*, 21, 3, 3)`` rotations relative to their parents ->
     ``(*, 22, 3, 3)`` each part's rotation in the root's frame (the inverse of
-    :func:`local_from_part_rotations`): ``G_j = G_parent G_j^local`` down the chain."""
-    parts = [global_orient]
-    for j in range(1, POSED_PARTS):
-        parts.append(parts[PARENTS[j]] @ body_pose[..., j - 1, :, :])
-    return torch.stack(parts, dim=-3)
+    :func:`local_from_part_rotations`): ``G_j = G_parent G_j^local`` down the chain, one product
+    per depth of the tree (8 instead of 21: the op count, not the arithmetic, sets the time of
+    one frame, eager or as an exported graph)."""
+    local = torch.cat([global_orient[..., None, :, :], body_pose], dim=-3)
+    lead = local.shape[:-3]
+    flat = local.reshape(-1, POSED_PARTS, 3, 3)
+    chain = [flat[:, :1]]
+    for joints, parents in _BODY_TREE.levels:
+        chain.append(torch.matmul(_select(chain[-1], parents), _select(flat, joints)))
+    parts = torch.cat(chain, dim=1)
+    if _BODY_TREE.order != tuple(range(POSED_PARTS)):
+        parts = _select(parts, tuple(sorted(range(POSED_PARTS), key=_BODY_TREE.order.__getitem__)))
+    return parts.reshape(*lead, POSED_PARTS, 3, 3)
 
 
 def with_hands(part_rotations: torch.Tensor) -> torch.Tensor:
@@ -140,84 +152,106 @@ class SurfaceFit(nn.Module):
         bone_parent = [0] + list(PARENTS[1:])       # the root's "bone" (J_0) is not rotated
 
         t = lambda a, dt=dtype: torch.as_tensor(np.ascontiguousarray(a), dtype=dt)  # noqa: E731
-        self.register_buffer("pinv", t(pinv), persistent=False)
-        self.register_buffer("weights", t(W), persistent=False)
-        self.register_buffer("v_template", t(vt), persistent=False)
-        self.register_buffer("shapedirs_t", t(sd.transpose(2, 0, 1)), persistent=False)  # [S, N, 3]
-        self.register_buffer("pose_rows", t(pose_rows[used]), persistent=False)          # [F, 3N]
-        self.register_buffer("pose_features", t(used, torch.long), persistent=False)
-        self.register_buffer("rest_joints", t(rest_joints), persistent=False)            # [S+1, 24, 3]
         sel = np.arange(0, N, max(1, int(shape_stride)))
+        pose_cols = pose_rows[used].reshape(len(used), N, 3).transpose(0, 2, 1)           # [F, 3, N]
+        # Per-point quantities are laid out batch first, points last ([B, 3, N]): every product
+        # over the points is one GEMM with the points in its columns, the per-point 3 x 3
+        # products run over contiguous point rows, and the shape solve's [B, S, 3n] rows are
+        # contiguous as they come, with no transposed copy of a [B, S, n, 3] block.
+        self.register_buffer("pinv_t", t(pinv.T), persistent=False)                       # [N, 96]
+        self.register_buffer("weights_t", t(W.T), persistent=False)                       # [24, N]
+        self.register_buffer("shapedirs_t", t(sd.transpose(2, 1, 0).reshape(S, 3 * N)), persistent=False)  # [S, 3N]
+        self.register_buffer("pose_features", t(used, torch.long), persistent=False)
+        self.register_buffer("pose_cols", t(pose_cols.reshape(len(used), 3 * N)), persistent=False)        # [F, 3N]
+        self.register_buffer("pose_cols_sel", t(pose_cols[:, :, sel].reshape(len(used), -1)), persistent=False)
+        self.register_buffer("rest_joints", t(rest_joints), persistent=False)             # [S+1, 24, 3]
         self.register_buffer("shape_sel", t(sel, torch.long), persistent=False)
-        self.register_buffer("shape_weights", t(W[sel]), persistent=False)
-        self.register_buffer("shape_template", t(vt[sel]), persistent=False)
-        self.register_buffer("shape_dirs_sel", t(sd[sel].transpose(2, 0, 1)), persistent=False)  # [S, n, 3]
-        self.register_buffer("bones", t(bones), persistent=False)                        # [S+1, 24, 3]
-        self.register_buffer("chain", t(chain), persistent=False)                        # [24, 24]
+        self.register_buffer("shape_weights_t", t(W[sel].T), persistent=False)            # [24, n]
+        self.register_buffer("shape_template", t(vt[sel].T), persistent=False)            # [3, n]
+        self.register_buffer("shape_dirs_sel", t(sd[sel].transpose(1, 2, 0)[:, :, None]), persistent=False)  # [3, S, 1, n]
+        self.register_buffer("bones", t(bones), persistent=False)                         # [S+1, 24, 3]
+        self.register_buffer("chain_t", t(chain.T), persistent=False)                     # [24, 24]
+        self.register_buffer("rest_joints_t", t(rest_joints.transpose(0, 2, 1)), persistent=False)  # [S+1, 3, 24]
         self.register_buffer("bone_parent", t(bone_parent, torch.long), persistent=False)
 
-    def _affine(self, target: torch.Tensor) -> torch.Tensor:
-        """``[B, N, 3]`` -> the 24 transforms' linear parts ``[B, 24, 3, 3]`` (one matrix product)."""
-        B, N, _ = target.shape
-        T = torch.mm(self.pinv, target.transpose(0, 1).reshape(N, B * 3))     # [96, B*3]
-        return T.view(NUM_JOINTS, 4, B, 3).permute(2, 0, 3, 1)[..., :3]
+    @property
+    def num_points(self) -> int:
+        return int(self.pinv_t.shape[0])
 
-    def _correctives(self, local: torch.Tensor) -> torch.Tensor:
-        """``[B, 22, 3, 3]`` relative rotations -> ``[B, N, 3]`` pose-corrective offsets (rest frame)."""
+    def _rotations(self, target: torch.Tensor) -> torch.Tensor:
+        """``[B, 3, N]`` points -> the 22 parts' rotations ``[B, 22, 3, 3]``: the linear parts of
+        the affine least-squares transforms (one product), projected on rotations."""
+        B = target.shape[0]
+        T = torch.mm(target.reshape(B * 3, -1), self.pinv_t).view(B, 3, NUM_JOINTS, 4)   # [b, r, j, k]
+        return nearest_rotation(T[:, :, :POSED_PARTS, :3].transpose(1, 2))
+
+    @staticmethod
+    def _blend(per_joint: torch.Tensor, weights_t: torch.Tensor) -> torch.Tensor:
+        """``[B, *k, 24]`` per-joint quantities and ``[24, n]`` skinning weights -> ``[B, *k, n]``."""
+        return torch.mm(per_joint.reshape(-1, NUM_JOINTS), weights_t).view(*per_joint.shape[:-1], -1)
+
+    @staticmethod
+    def _transform(M: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """Per-point ``M [B, 3, 3, n] @ v [B or 1, 3, n]`` -> ``[B, 3, n]`` (three multiply-adds:
+        a matmul here would be B x n tiny 3 x 3 products)."""
+        out = M[:, :, 0] * v[:, None, 0]
+        out.addcmul_(M[:, :, 1], v[:, None, 1])
+        return out.addcmul_(M[:, :, 2], v[:, None, 2])
+
+    def _correctives(self, local: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
+        """``[B, 22, 3, 3]`` relative rotations -> ``[B, 3, n]`` pose-corrective offsets (rest frame) at
+        the points of ``cols`` (``[F, 3n]``: all points or the shape subsample)."""
         B = local.shape[0]
         eye = torch.eye(3, dtype=local.dtype, device=local.device)
         feat = torch.cat([(local[:, 1:] - eye).reshape(B, -1),
                           local.new_zeros(B, 9 * (NUM_JOINTS - POSED_PARTS))], dim=1)
-        return torch.matmul(feat.index_select(1, self.pose_features), self.pose_rows).view(B, -1, 3)
-
-    def _blend(self, per_joint: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
-        """``[B, 24, *k]`` per-joint quantities -> ``[B, N, *k]`` skinning-weighted per point
-        (``weights``: another points' ``[n, 24]`` skinning weights)."""
-        B, J = per_joint.shape[:2]
-        rest = per_joint.shape[2:]
-        out = torch.mm(self.weights if weights is None else weights, per_joint.transpose(0, 1).reshape(J, -1))
-        return out.view(-1, B, *rest).transpose(0, 1).contiguous()
+        return torch.mm(feat.index_select(1, self.pose_features), cols).view(B, 3, -1)
 
     def forward(self, points: torch.Tensor) -> SurfaceFitResult:
         """Fit ``(*, N, 3)`` surfaces (metres, any frame): the body in that frame, leading dims kept."""
-        check_shape(points, ["*", self.v_template.shape[0], 3], "points")
+        check_shape(points, ["*", self.num_points, 3], "points")
         lead = points.shape[:-2]
-        X = points.reshape(-1, *points.shape[-2:]).to(self.pinv.dtype)
-        B, N, S = X.shape[0], X.shape[1], self.num_betas
+        X = points.reshape(-1, *points.shape[-2:]).to(self.pinv_t.dtype).transpose(1, 2).contiguous()  # [B, 3, N]
+        B, _, N = X.shape
+        S = self.num_betas
+        Xs = X.index_select(2, self.shape_sel)
         target = X
-        for _ in range(self.rounds):
-            G = nearest_rotation(self._affine(target)[:, :POSED_PARTS])  # [B, 22, 3, 3]
+        for r in range(self.rounds):
+            G = self._rotations(target)                                                   # [B, 22, 3, 3]
             local = local_from_part_rotations(G)
             G24 = with_hands(G)
-            blended = self._blend(G24)                                                   # [B, N, 3, 3]
+            Gp = G24.permute(0, 2, 3, 1)                                                  # [B, 3, 3, 24]
             # Joints for the template and each shape direction, then each part's translation
-            # rest->posed (A_j = [G_j | p_j - G_j J_j]).
-            rotated = torch.einsum("bjrc,sjc->bsjr", G24.index_select(1, self.bone_parent), self.bones)
-            posed = torch.matmul(self.chain, rotated)                                     # [B, S+1, 24, 3]
-            posed[:, :, 0] = self.rest_joints[:, 0]
-            posed[:, :, 1:] += self.rest_joints[:, 0, None] - rotated[:, :, :1]
-            offsets = posed - torch.einsum("bjrc,sjc->bsjr", G24, self.rest_joints)
-            corr = self._correctives(local)
+            # rest->posed (A_j = [G_j | p_j - G_j J_j]), coordinates before joints ([B, S+1, 3, 24]):
+            # the chain's sums are then one product, and the blend below another.
+            rotated = torch.einsum("bjrc,sjc->bsrj", G24.index_select(1, self.bone_parent), self.bones)
+            posed = torch.mm(rotated.reshape(-1, NUM_JOINTS), self.chain_t).view(rotated.shape)
+            posed[..., 0] = self.rest_joints_t[..., 0]
+            posed[..., 1:] += self.rest_joints_t[..., :1] - rotated[..., :1]
+            offsets = posed - torch.einsum("bjrc,sjc->bsrj", G24, self.rest_joints)
+            # The shape solve reads the blended rotations and correctives only at its points
+            # (products of their own: cheaper than gathering columns of the full ones).
+            Ms = self._blend(Gp, self.shape_weights_t)                                    # [B, 3, 3, n]
+            corr_s = self._correctives(local, self.pose_cols_sel)
             # The shape solve on every k-th point: x = M (v + S beta + corr) + moved + transl.
-            sel = self.shape_sel
-            Xs, Ms, corr_s = X[:, sel], blended[:, sel], corr[:, sel]
-            moved = self._blend(offsets.transpose(1, 2), self.shape_weights).transpose(1, 2)  # [B, S+1, n, 3] (strided)
-            base = (Ms * (self.shape_template + corr_s).unsqueeze(-2)).sum(-1) + moved[:, 0]
-            # [B, S, n, 3]: the blended rotation times each shape direction, plus its joints' motion
-            # (three multiply-adds: a matmul here would be n tiny 3 x 3 products).
-            basis = moved[:, 1:].contiguous()
-            columns = Ms.transpose(-1, -2).contiguous()                                   # [B, n, c, r]
-            for c in range(3):
-                basis.addcmul_(columns[:, None, :, c], self.shape_dirs_sel[None, :, :, c, None])
+            moved = self._blend(offsets, self.shape_weights_t)                            # [B, S+1, 3, n]
+            base = self._transform(Ms, self.shape_template + corr_s) + moved[:, 0]
+            # [B, S, 3, n]: the blended rotation times each shape direction, plus its joints' motion.
+            sd = self.shape_dirs_sel
+            basis = moved[:, 1:].addcmul(Ms[:, None, :, 0], sd[0])
+            basis.addcmul_(Ms[:, None, :, 1], sd[1]).addcmul_(Ms[:, None, :, 2], sd[2])
             # The translation is the mean residual: centre over the points, then solve the shape.
             res = Xs - base
-            y = res - res.mean(1, keepdim=True)
-            n = sel.shape[0]
-            A = (basis - basis.mean(2, keepdim=True)).reshape(B, S, 3 * n)
+            res_mean, basis_mean = res.mean(-1), basis.mean(-1)                           # [B, 3], [B, S, 3]
+            n = Xs.shape[-1]
+            A = (basis - basis_mean[..., None]).view(B, S, 3 * n)
+            y = (res - res_mean[..., None]).view(B, 3 * n, 1)
             H = A @ A.transpose(1, 2) + self.shape_prior * (n / N) * torch.eye(S, dtype=X.dtype, device=X.device)
-            betas = torch.linalg.solve(H, A @ y.reshape(B, 3 * n, 1))[..., 0]
-            transl = (res - torch.einsum("bs,bsnr->bnr", betas, basis)).mean(1)
-            target = X - (blended * (torch.einsum("bs,snc->bnc", betas, self.shapedirs_t) + corr).unsqueeze(-2)).sum(-1)
+            betas = solve_spd(H, (A @ y)[..., 0])                                         # [B, S]
+            transl = res_mean - (betas[..., None] * basis_mean).sum(1)
+            if r < self.rounds - 1:
+                rest_offsets = torch.mm(betas, self.shapedirs_t).view(B, 3, N) + self._correctives(local, self.pose_cols)
+                target = X - self._transform(self._blend(Gp, self.weights_t), rest_offsets)
         # x = LBS(rotations, betas) + transl: the least-squares offset is the body model's translation.
         return SurfaceFitResult(G.reshape(*lead, POSED_PARTS, 3, 3), local[:, 1:].reshape(*lead, NUM_BODY_JOINTS, 3, 3),
                                 betas.reshape(*lead, S), transl.reshape(*lead, 3))

@@ -33,6 +33,7 @@ import numpy as np
 import roma
 import torch
 
+from fusion_model.linalg import solve_3x3
 from fusion_model.rotations import nearest_rotation
 from fusion_model.surface_fit import local_from_part_rotations, part_rotations_from_local
 from fusion_model.synth.errors import DEFAULT_ERRORS, ErrorModel, depth_ambiguous_axes, view_difficulty
@@ -55,7 +56,7 @@ def _info_weighted_step(R_views: torch.Tensor, R_ref: torch.Tensor, info: torch.
     eps = roma.rotmat_to_rotvec(R_views @ R_ref[:, None].transpose(-1, -2))
     eps = torch.nan_to_num(eps) * (info.abs().sum((-1, -2)) > 0)[..., None]     # masked views: anything
     num = (info @ eps[..., None]).sum(1)[..., 0]
-    step = torch.linalg.solve(info.sum(1), num)
+    step = solve_3x3(info.sum(1), num)
     return roma.rotvec_to_rotmat(step) @ R_ref
 
 
@@ -94,18 +95,18 @@ def fuse_fits(fits, mask: torch.Tensor, joints: JointsFn, errors: ErrorModel = D
         J = J - J[:, :1]
         boost, scale, _ = view_difficulty(errors, go, J, cam_rel)
         axes = depth_ambiguous_axes(go, bp, J, cam_rel)                        # [B, V, 21, 3] parent frames
-        cov = scale[..., None, None].pow(2) * (iso * eye + depth * axes[..., :, None] * axes[..., None, :])
-        info = torch.linalg.inv(cov + 1e-10 * eye) * mask[:, :, None, None, None]
-        bp = _info_weighted_step(bp_v, bp, info)
-        cov_g = fits.cam_R.transpose(-1, -2) @ torch.diag_embed(rot_var * boost[..., None].pow(2)) @ fits.cam_R
-        info_g = torch.linalg.inv(cov_g + 1e-10 * eye) * mask[:, :, None, None]
-        go = _info_weighted_step(go_v, go, info_g)
-    if bool(single.any()):
-        # One view: its own fit exactly (the steps above leave it within float rounding).
-        first = mask.int().argmax(1)
-        rows = torch.arange(mask.shape[0], device=dev)
-        go = torch.where(single[:, None, None], go_v[rows, first], go)
-        bp = torch.where(single[:, None, None, None], bp_v[rows, first], bp)
+        # The inverses in closed form: Sherman-Morrison for ``iso I + depth a a^T`` (|a| = 1, or
+        # 0 for the leaves), and ``R^T diag(1 / var) R`` for the orientation.
+        aa = axes[..., :, None] * axes[..., None, :]
+        info = (eye - depth / (iso + depth) * aa) / (iso * scale[..., None, None].pow(2))
+        bp = _info_weighted_step(bp_v, bp, info * mask[:, :, None, None, None])
+        info_g = (fits.cam_R.transpose(-1, -2) / (rot_var * boost[..., None].pow(2))[..., None, :]) @ fits.cam_R
+        go = _info_weighted_step(go_v, go, info_g * mask[:, :, None, None])
+    # One view: its own fit exactly (the steps above leave it within float rounding).
+    first = mask.int().argmax(1)
+    rows = torch.arange(mask.shape[0], device=dev)
+    go = torch.where(single[:, None, None], go_v[rows, first], go)
+    bp = torch.where(single[:, None, None, None], bp_v[rows, first], bp)
     return part_rotations_from_local(go, bp), betas
 
 

@@ -157,9 +157,13 @@ class Models:
 
 
 def load_models(capture: Capture, *, body: str | Path | None = None, model: str | Path = DEFAULT,
-                mhr_mapping: str | Path | None = None, mhr_mesh: str | Path | None = None) -> Models:
-    """Body model, fusion weights and the topology bridge the capture's predictions need."""
-    fusion = load_fusion_model(model, body)
+                mhr_mapping: str | Path | None = None, mhr_mesh: str | Path | None = None,
+                runtime: str = "torch") -> Models:
+    """Body model, fusion weights (run by ``runtime``: ``fusion_model.onnx_graph.with_runtime``) and
+    the topology bridge the capture's predictions need."""
+    from fusion_model.onnx_graph import with_runtime
+
+    fusion = with_runtime(load_fusion_model(model, body), runtime)
     bm = fusion.body
     meta = capture.meta
     where = f"{capture.root}/capture.toml" if capture.root else "capture"
@@ -202,9 +206,10 @@ class Reconstruction:
                  body: str | Path | None = None, model: str | Path = DEFAULT,
                  config: ReconstructConfig = ReconstructConfig(), work_dir: str | Path | None = None,
                  mhr_mapping: str | Path | None = None, mhr_mesh: str | Path | None = None,
-                 offsets: dict[str, float] | None = None, mmap: bool = True, progress: bool = False) -> None:
+                 offsets: dict[str, float] | None = None, mmap: bool = True, progress: bool = False,
+                 runtime: str = "torch") -> None:
         self.args = dict(capture_dir=str(capture_dir), out=str(out), rig=None if rig is None else str(rig),
-                         body=None if body is None else str(body), model=str(model), config=config,
+                         body=None if body is None else str(body), model=str(model), runtime=runtime, config=config,
                          work_dir=None if work_dir is None else str(work_dir),
                          mhr_mapping=None if mhr_mapping is None else str(mhr_mapping),
                          mhr_mesh=None if mhr_mesh is None else str(mhr_mesh), offsets=offsets)
@@ -215,7 +220,8 @@ class Reconstruction:
         self.counts: Counter = Counter()  # problems counted here
         self.capture = read_capture(capture_dir, mmap=mmap, load_rig=rig is None, progress=progress)
         self.rig = self._rig(rig)
-        self.models = load_models(self.capture, body=body, model=model, mhr_mapping=mhr_mapping, mhr_mesh=mhr_mesh)
+        self.models = load_models(self.capture, body=body, model=model, mhr_mapping=mhr_mapping, mhr_mesh=mhr_mesh,
+                                  runtime=runtime)
         self.pipeline = FusionPipeline(self.rig, self.models.fusion, self.models.bridge,
                                        max_cost=config.max_cost, batch_size=config.batch_size)
         for b in self.capture.bad:
@@ -494,10 +500,10 @@ def reconstruct(capture_dir: str | Path, out: str | Path, *, rig: str | Path | N
                 body: str | Path | None = None, model: str | Path = DEFAULT,
                 config: ReconstructConfig = ReconstructConfig(), workers: int = 1, progress: bool = True,
                 keep_work: bool = False, mhr_mapping: str | Path | None = None,
-                mhr_mesh: str | Path | None = None) -> ReconstructionReport:
+                mhr_mesh: str | Path | None = None, runtime: str = "torch") -> ReconstructionReport:
     """Reconstruct one capture into ``out`` (see module doc); resumes an interrupted run."""
     rec = Reconstruction(capture_dir, out, rig=rig, body=body, model=model, config=config,
-                         mhr_mapping=mhr_mapping, mhr_mesh=mhr_mesh, progress=progress)
+                         mhr_mapping=mhr_mapping, mhr_mesh=mhr_mesh, progress=progress, runtime=runtime)
     reused, seconds, frames = rec.run(workers=workers, progress=progress)
     result, problems = rec.finish(keep_work=keep_work)
     return ReconstructionReport(result, rec.out, problems, rec.offsets, rec.num_chunks, reused, seconds, frames)

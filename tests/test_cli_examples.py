@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # Run as written, in this order (an example's inputs come from the ones before it).
 ORDER = ("demo", "synth", "reconstruct", "export", "capture check", "capture pack", "capture unpack",
-         "body standin", "body info", "rig formats", "view", "help")
+         "body standin", "body info", "rig formats", "model export", "view", "help")
 # Serve until stopped: run with these arguments added, which write the same content and exit.
 SERVES = {"view": ["--html", "demo/view.html"], "demo": ["--no-view"]}
 # Need something this test cannot provide: (reason, text the error must contain, or None to only parse).

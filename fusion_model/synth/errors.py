@@ -43,6 +43,11 @@ _LEG_JOINTS = (1, 2, 4, 5, 7, 8, 10, 11)
 # (feet, head), which have no bone below them to tilt in depth.
 _CHILD = tuple(12 if j == 9 else next((c for c, p in enumerate(PARENTS) if p == j), -1)
                for j in range(1, 1 + NUM_BODY_JOINTS))
+# As tensors made once (also what lets the view fusion, which calls the functions below, export as
+# a graph: arrays converted inside a traced function become untraceable captured values).
+_JOINT_SCALE_T = torch.from_numpy(_JOINT_SCALE)
+_CHILD_IDX = torch.as_tensor([max(c, 0) for c in _CHILD])
+_LEAF = torch.as_tensor([c < 0 for c in _CHILD])
 
 
 @dataclass(frozen=True)
@@ -133,13 +138,12 @@ def depth_ambiguous_axes(global_orient: torch.Tensor, body_pose: torch.Tensor, j
     """
     world_rot = part_rotations_from_local(global_orient, body_pose)     # joint -> world, by id
     parent_rot = world_rot[:, list(PARENTS[1:1 + NUM_BODY_JOINTS])]      # [B, 21, 3, 3]
-    child = torch.as_tensor([max(c, 0) for c in _CHILD])
-    leaf = torch.as_tensor([c < 0 for c in _CHILD])
+    child, leaf = _CHILD_IDX.to(joints.device), _LEAF.to(joints.device)
     bone = joints[:, child] - joints[:, 1:1 + NUM_BODY_JOINTS]           # [B, 21, 3]
     ray = joints[:, None, 1:1 + NUM_BODY_JOINTS] - cam_centres[:, :, None]   # [B, C, 21, 3]
     axis = torch.nn.functional.normalize(torch.linalg.cross(bone[:, None].expand_as(ray), ray), dim=-1)
     axis = torch.einsum("bjki,bcjk->bcji", parent_rot, axis)             # world -> parent frame: R^T a
-    return axis.masked_fill(leaf[:, None].to(axis.device), 0.0)
+    return axis.masked_fill(leaf[:, None], 0.0)
 
 
 def view_difficulty(model: ErrorModel, global_orient: torch.Tensor, joints: torch.Tensor,
@@ -167,7 +171,7 @@ def view_difficulty(model: ErrorModel, global_orient: torch.Tensor, joints: torc
     torso = joints[:, [0, 3, 6, 9]].mean(1)                              # [B, 3]
     rel = joints[:, 1:1 + NUM_BODY_JOINTS] - torso[:, None]              # [B, 21, 3]
     behind = (-(rel[:, None] * to_cam[:, :, None]).sum(-1) / 0.15).clamp(0, 1)   # [B, C, 21]
-    scale = torch.as_tensor(_JOINT_SCALE, dtype=joints.dtype, device=joints.device)
+    scale = _JOINT_SCALE_T.to(dtype=joints.dtype, device=joints.device)
     return boost, scale * (1 + model.occlusion_gain * behind) * boost[..., None], to_cam
 
 

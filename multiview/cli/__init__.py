@@ -31,6 +31,7 @@ _COMMANDS: tuple[str, ...] = (
     "train",
     "eval",
     "body",
+    "model",
     "bench",
 )
 
@@ -81,6 +82,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         # Bad input from the user: a clear message, not a traceback.
         print(f"mvfuse {args.command}: error: {exc}", file=sys.stderr)
         return 1
+
+
+def add_runtime_argument(p: argparse.ArgumentParser) -> None:
+    """``--runtime torch|onnxruntime``: the engine of the per-frame fusion (``fusion_model.onnx_graph``)."""
+    p.add_argument("--runtime", choices=("torch", "onnxruntime"), default="torch",
+                   help="fusion engine: torch eager (default) or the exported ONNX graph on ONNX Runtime "
+                        "(pip install 'mvfuse[onnx]'; exported to ~/.cache/mvfuse/onnx on first use)")
 
 
 def add_subcommand(sub: argparse._SubParsersAction, name: str, help: str, example: str) -> argparse.ArgumentParser:

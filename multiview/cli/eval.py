@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from multiview.cli import add_subcommand
+from multiview.cli import add_runtime_argument, add_subcommand
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -14,6 +14,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "mvfuse eval --views 2 --frames 256 --motion motions/*.npz   # after 'mvfuse motion import'")
     p.add_argument("--model", default="default", metavar="DIR",
                    help="checkpoint folder or NAME.safetensors (default: the shipped weights)")
+    add_runtime_argument(p)
     p.add_argument("--body", default=None, metavar="FILE", help="body model the checkpoint needs (default: its stand-in)")
     p.add_argument("--views", type=int, default=2, help="cameras per frame (default 2)")
     p.add_argument("--frames", type=int, default=128, help="benchmark frames (default 128, well under a minute)")
@@ -63,7 +64,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.views < 1 or args.frames < 1:
         raise ValueError(f"--views and --frames must be >= 1 (got {args.views}, {args.frames})")
-    model = load_fusion_model(args.model, body=args.body)
+    from fusion_model.onnx_graph import with_runtime
+
+    model = with_runtime(load_fusion_model(args.model, body=args.body), args.runtime)
     clips = [load_motion_clip(p) for p in args.motion]
     for c, p in zip(clips, args.motion):
         if c.body_fingerprint is not None and c.body_fingerprint != model.body.fingerprint:

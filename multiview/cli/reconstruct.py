@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from multiview.cli import add_subcommand
+from multiview.cli import add_runtime_argument, add_subcommand
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -19,6 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rig", help="rig file overriding the capture's (any format 'mvfuse rig convert' reads)")
     p.add_argument("--body", help="body model file (default: the one the weights were trained for, the stand-in)")
     p.add_argument("--model", default="default", help="fusion weights: 'default' (shipped) or a checkpoint folder/file")
+    add_runtime_argument(p)
     p.add_argument("--mhr-mapping", help="MHR captures with a body other than the stand-in: its MHR map "
                    "(mhr2smpl_mapping.npz from the public MHR repository for SMPL); default: the shipped MHR -> stand-in map")
     p.add_argument("--mhr-mesh", help="MHR captures: mhr_face_mask.ply from the public MHR repository")
@@ -69,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     from multiview.reconstruct import reconstruct, reconstruct_many
 
     cfg = _config(args)
-    kw = dict(rig=args.rig, body=args.body, model=args.model, config=cfg, keep_work=args.keep_chunks,
+    kw = dict(rig=args.rig, body=args.body, model=args.model, runtime=args.runtime, config=cfg, keep_work=args.keep_chunks,
               mhr_mapping=args.mhr_mapping, mhr_mesh=args.mhr_mesh)
     if len(args.captures) > 1:
         summaries = reconstruct_many(args.captures, args.out, workers=args.workers, **kw)

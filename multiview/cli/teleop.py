@@ -9,7 +9,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from multiview.cli import add_subcommand
+from multiview.cli import add_runtime_argument, add_subcommand
 from multiview.teleop.publisher import (
     DEFAULT_ENDPOINT,
     PROTOCOLS,
@@ -47,7 +47,9 @@ def _pipeline(rig, topology: str, args: argparse.Namespace):  # noqa: ANN001, AN
     from multiview.bridge import TopologyBridge, mhr_bridge_for
     from multiview.pipeline import FusionPipeline
 
-    fusion = load_fusion_model(args.model, args.body)
+    from fusion_model.onnx_graph import with_runtime
+
+    fusion = with_runtime(load_fusion_model(args.model, args.body), args.runtime, threads=1)
     if topology == "body":
         bridge = TopologyBridge.identity(fusion.body.num_vertices)
     else:
@@ -222,6 +224,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--filter-beta", type=float, default=4.0, help="cutoff increase per m/s (default 4)")
     g = p.add_argument_group("fusion model")
     g.add_argument("--model", default="default", help="fusion weights (default: shipped weights for the stand-in body)")
+    add_runtime_argument(g)
     g.add_argument("--body", default=None, help="body model file the weights were trained for (default: stand-in)")
     g.add_argument("--mhr-mapping", default=None,
                    help="MHR -> body map for a body other than the stand-in (mhr2smpl_mapping.npz for SMPL; default: "

@@ -1,0 +1,71 @@
+"""Small batched linear algebra in plain tensor ops, so that the fusion exports as one graph.
+
+ONNX (and TensorRT) have no matrix inverse, solve, eigen or SVD operators. The fusion only
+needs 3 x 3 inverses (closed form: cofactors over the determinant) and one small symmetric
+positive-definite solve per view (the fit's shape coefficients, ``S x S`` with ``S`` about 10):
+eager torch takes ``torch.linalg.solve`` (one call), an export Gauss-Jordan elimination
+unrolled over the ``S`` pivots, the same numbers to float rounding (``tests/test_linalg.py``).
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def exporting() -> bool:
+    """Whether a graph export (``torch.export``/dynamo ONNX, or TorchScript tracing) is running:
+    code that branches on data or calls an operator graph formats lack takes its graph form."""
+    return torch.compiler.is_exporting() or torch.jit.is_tracing()
+
+
+# Cofactor (i, j) of a 3 x 3 matrix, flattened row-major: M[a] M[b] - M[c] M[d].
+_COF = torch.tensor([[4, 8, 5, 7], [5, 6, 3, 8], [3, 7, 4, 6],
+                     [7, 2, 8, 1], [8, 0, 6, 2], [6, 1, 7, 0],
+                     [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]])
+
+
+def cofactors_3x3(M: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(*, 3, 3)`` -> (the cofactor matrix ``(*, 3, 3)``, the determinant ``(*)``): ``M^-T = C / det``.
+
+    Two gathers of the nine entries and one multiply-subtract (fewer ops than three cross
+    products, which matters at batch 1 and in an exported graph).
+    """
+    m = M.flatten(-2)
+    idx = _COF.to(M.device)
+    pairs = m[..., idx.flatten()].unflatten(-1, (9, 4))
+    cof = pairs[..., 0] * pairs[..., 1] - pairs[..., 2] * pairs[..., 3]
+    return cof.unflatten(-1, (3, 3)), (m[..., :3] * cof[..., :3]).sum(-1)
+
+
+def inv_3x3(M: torch.Tensor) -> torch.Tensor:
+    """``(*, 3, 3)`` invertible matrices -> their inverses (the adjugate over the determinant)."""
+    cof, det = cofactors_3x3(M)
+    return cof.transpose(-1, -2) / det[..., None, None]
+
+
+def solve_3x3(M: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``M (*, 3, 3)`` invertible, ``b (*, 3)`` -> ``x (*, 3)`` with ``M x = b`` (Cramer's rule)."""
+    cof, det = cofactors_3x3(M)
+    return (cof * b[..., :, None]).sum(-2) / det[..., None]
+
+
+def _solve_spd_unrolled(H: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Gauss-Jordan elimination on ``[H | b]``, one whole-matrix update per pivot (no pivoting:
+    ``H`` is positive definite): ``n`` rank-one updates of about eight ops each."""
+    n = H.shape[-1]
+    M = torch.cat([H, b[..., None]], dim=-1)                 # (*, n, n + 1)
+    eye = torch.eye(n, dtype=H.dtype, device=H.device)
+    for k in range(n):
+        row = M[..., k:k + 1, :] / M[..., k:k + 1, k:k + 1]  # (*, 1, n + 1), pivot 1
+        M = M - (M[..., :, k:k + 1] - eye[:, k:k + 1]) * row
+    return M[..., :, n]
+
+
+def solve_spd(H: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``H (*, n, n)`` symmetric positive definite, ``b (*, n)`` -> ``x (*, n)`` with ``H x = b``."""
+    if exporting():
+        return _solve_spd_unrolled(H, b)
+    return torch.linalg.solve(H, b[..., None])[..., 0]
+
+
+__all__ = ["exporting", "cofactors_3x3", "inv_3x3", "solve_3x3", "solve_spd"]

@@ -1,0 +1,37 @@
+"""``mvfuse model``: the fusion model as a file for other runtimes (``export --onnx``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from multiview.cli import add_subcommand
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = add_subcommand(sub, "model", "the fusion model for other runtimes (ONNX export)",
+                       "mvfuse model export --onnx fusion.onnx")
+    msub = p.add_subparsers(dest="model_command", metavar="{export}")
+    e = add_subcommand(msub, "export", "write the per-frame fusion as one ONNX graph (+ a JSON sidecar)",
+                       "mvfuse model export --onnx fusion.onnx")
+    e.add_argument("--onnx", required=True, metavar="FILE",
+                   help="output graph (.onnx added when missing); FILE.json beside it records the body "
+                        "fingerprint, sizes and opset (docs/fusion_model.md, 'One graph')")
+    e.add_argument("--model", default="default", help="checkpoint (default: the shipped weights)")
+    e.add_argument("--body", help="body model file the checkpoint was trained for (default: the stand-in)")
+    e.add_argument("--json", action="store_true", help="print the sidecar as JSON")
+    e.set_defaults(func=_export)
+
+
+def _export(args: argparse.Namespace) -> int:
+    from fusion_model import load_fusion_model
+    from fusion_model.onnx_graph import export_onnx
+
+    model = load_fusion_model(args.model, body=args.body)
+    path = export_onnx(model, args.onnx)
+    sidecar = json.loads(path.with_name(path.name + ".json").read_text())
+    if args.json:
+        print(json.dumps({"result": str(path), **sidecar}))
+    else:
+        print(f"wrote {path} and {path.name}.json (opset {sidecar['opset']}, digest {sidecar['model_digest']})")
+    return 0
