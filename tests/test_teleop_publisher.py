@@ -114,8 +114,11 @@ def test_listen_json_summary(capsys):
     s = json.loads(out[0])
     assert s["received"] == 30 and s["nan_messages"] == 0
     assert 80 < s["rate_hz"] < 120
-    assert s["latency_ms"]["p50"] is not None and s["latency_ms"]["p99"] >= s["latency_ms"]["p50"]
     assert s["stale_messages"] + s["no_person_messages"] > 0  # one frame, never refreshed
+    # Its held copies are summarised apart from the live latency.
+    ages = s["stale_age_ms"] if s["stale_messages"] else s["latency_ms"]
+    assert ages["p50"] is not None and ages["p99"] >= ages["p50"]
+    assert s["latency_ms"]["count"] + s["stale_age_ms"]["count"] == 30 - s["no_person_messages"]
 
 
 def test_listen_times_out_without_publisher(capsys):

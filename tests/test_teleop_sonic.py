@@ -235,7 +235,7 @@ def test_listen_counts_bad_messages_and_goes_on(capsys):
     port = pub.bind_to_random_port("tcp://127.0.0.1")
     try:
         lines, problems = [], []
-        th, summary = _listen_in_thread(f"tcp://127.0.0.1:{port}", count=6, timeout_s=2.0, protocol="sonic-v3",
+        th, summary = _listen_in_thread(f"tcp://127.0.0.1:{port}", count=4, timeout_s=2.0, protocol="sonic-v3",
                                         on_message=lambda got: lines.append(_line(got)),
                                         on_problem=lambda kind, detail: problems.append(kind))
         enc2, enc3 = sonic.SonicEncoder(2), sonic.SonicEncoder(3)
@@ -247,12 +247,14 @@ def test_listen_counts_bad_messages_and_goes_on(capsys):
         th.join(5.0)
     finally:
         pub.close()
-    assert summary["received"] == 6 and summary["bad_messages"] == 2
+    # received: the good ones; the two bad ones counted apart, by reason.
+    assert summary["received"] == 4 and summary["bad_messages"] == 2 and summary["bad_reasons"] == {"undecodable": 2}
     assert summary["versions"] == {"2": 2, "3": 2}
     assert summary["problems"]["version_change"] == 1 and summary["problems"]["wrong_version"] == 2
     assert summary["lost"] == 3  # frame_index 1 then 5
     assert lines[0].startswith("v3 frame 0 body_quat_wxyz") and "pelvis 0.000 mm" in lines[0]
-    assert problems.count("bad_message") == 2 and len(lines) == 4
+    # Each kind reported once, however often it happens.
+    assert problems.count("bad_message") == 1 and problems.count("wrong_version") == 1 and len(lines) == 4
 
 
 def _free_port() -> int:

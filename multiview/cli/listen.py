@@ -19,82 +19,132 @@ from multiview.teleop.stats import Histogram
 from multiview.teleop.subscriber import LISTEN_PROTOCOLS, Received, StreamSubscriber
 
 
+def _lat(h: Histogram) -> dict[str, float | int | None]:
+    lat = h.summary()
+    return {"p50": lat["p50"], "p99": lat["p99"], "max": lat["max"], "count": lat["count"]}
+
+
 def listen(endpoint: str, count: int | None = None, timeout_s: float = 10.0, protocol: str = "mvfuse",
            on_message: Callable[[Received], None] | None = None,
            on_problem: Callable[[str, str], None] | None = None) -> dict[str, object]:
-    """Receive until ``count`` messages, or ``timeout_s`` without a message; returns the summary.
+    """Receive until ``count`` good messages, or ``timeout_s`` without one; returns the summary.
 
-    Summary keys: ``received``, ``rate_hz`` (over first..last reception), ``nan_messages``,
-    ``stale_messages``, ``single_view_messages``, ``no_person_messages``, ``lost`` (sequence
-    gaps for mvfuse, ``frame_index`` gaps for SONIC), ``bad_messages`` (could not be decoded:
-    counted, never fatal), ``latency_ms`` (``p50``, ``p99``, ``max``, messages with people,
-    sender and receiver on one clock), ``problems`` (``{kind: count}``, empty for a good
-    stream) and ``problem_details`` (the first detail of each kind). SONIC protocols
+    Malformed messages never end listening: they are counted by reason and skipped.
+
+    Summary keys: ``received`` (good messages), ``rate_hz`` (over first..last reception),
+    ``end`` (``count``: reached ``count``; ``no_message``: nothing good within ``timeout_s``
+    of the start; ``stopped``: the stream went silent for ``timeout_s`` after ``received``
+    messages), ``nan_messages``, ``stale_messages``, ``single_view_messages``,
+    ``blending_messages`` (a jump being limited), ``no_person_messages``, ``lost`` (sequence
+    gaps for mvfuse, ``frame_index`` gaps for SONIC), ``bad_messages`` (refused: never fatal)
+    and ``bad_reasons`` (``{reason: count}``, see ``schema.REASONS``), ``latency_ms``
+    (``p50``, ``p99``, ``max``, ``count``: fresh messages with people only, sender and
+    receiver on one clock), ``stale_age_ms`` (the same for stale, held poses, e.g. after a
+    source ended: they age by the hold, apart from the live latency), ``after_last_fresh``
+    (``stale`` and ``no_person`` messages after the last fresh one), ``publishers`` (each
+    publisher identity seen, in order), ``problems`` (``{kind: count}``, empty for a good
+    stream: ``bad_message``, ``seq_not_increasing``, ``publisher_changed``, ``stopped_early``,
+    SONIC's checks) and ``problem_details`` (the first detail of each kind). SONIC protocols
     (``sonic`` = any version, ``sonic-v2``, ``sonic-v3`` = that version only) add
     ``versions`` (``{version: messages}``) and check each message by SONIC's rules
-    (:mod:`multiview.teleop.sonic_check`); they carry no stale, single-view or time fields
-    (those counts are ``None``). ``on_problem(kind, detail)`` sees every problem found.
+    (:mod:`multiview.teleop.sonic_check`); they carry no stale, single-view, publisher or
+    time fields (those counts are ``None``). ``on_problem(kind, detail)`` sees the first
+    problem of each kind (for bad messages: of each reason).
     """
-    hist = Histogram()
-    n = nan = stale = single = empty = lost = 0
+    live, stale_age = Histogram(), Histogram()
+    n = nan = stale = single = blending = empty = lost = tail_stale = tail_empty = 0
     first = last = None
     last_seq = None
+    publisher: object = None
+    publishers: list[str] = []
     is_sonic = protocol != "mvfuse"
     check = SonicStreamCheck(SONIC_PROTOCOLS.get(protocol))
+    told: set[str] = set()
 
-    def problem(kind: str, detail: str) -> None:
+    def problem(kind: str, detail: str, key: str | None = None) -> None:
         check.report(kind, detail)
-        if on_problem is not None:
+        key = key or kind
+        if on_problem is not None and key not in told:
+            told.add(key)
             on_problem(kind, detail)
 
-    with StreamSubscriber(endpoint, protocol) as sub:
+    end = "count"
+    with StreamSubscriber(endpoint, protocol, log_bad=False) as sub:
+        seen_bad: dict[str, int] = {}
+
+        def count_bad() -> None:
+            for reason, c in sub.rejected.counts.items():
+                for _ in range(c - seen_bad.get(reason, 0)):
+                    problem("bad_message", f"{reason}: {sub.rejected.first_detail[reason]}", f"bad:{reason}")
+                seen_bad[reason] = c
+
         while count is None or n < count:
-            try:
-                got = sub.recv(timeout_s)
-            except (StreamFormatError, SonicFormatError) as exc:  # one bad message: count it, go on
-                n += 1
-                problem("bad_message", str(exc))
-                continue
+            got = sub.recv(timeout_s)
+            count_bad()
             if got is None:
+                end = "stopped" if n else "no_message"
                 break
             n += 1
             first = got.recv_time if first is None else first
             last = got.recv_time
-            if got.has_nan():
-                nan += 1
-                if not is_sonic:
-                    problem("nan", f"seq {got.message.seq} holds NaN")
             msg = got.message
             if msg is not None:
-                stale += msg.stale
+                if n > 1 and msg.publisher != publisher:
+                    problem("publisher_changed", f"{_who(publisher)} -> {_who(msg.publisher)}")
+                    last_seq = None  # a new publisher numbers from its own start
+                if n == 1 or msg.publisher != publisher:
+                    publishers.append(_who(msg.publisher))
+                publisher = msg.publisher
                 single += msg.single_view
-                empty += not msg.people
+                blending += msg.blending
                 if last_seq is not None and msg.seq <= last_seq:
                     problem("seq_not_increasing", f"{last_seq} then {msg.seq}")
                 elif last_seq is not None and msg.seq > last_seq + 1:
                     lost += msg.seq - last_seq - 1
                 last_seq = msg.seq
+                if not msg.people:
+                    empty += 1
+                    tail_empty += 1
+                elif msg.stale:
+                    stale += 1
+                    tail_stale += 1
+                    stale_age.add(got.latency_ms)
+                else:
+                    tail_stale = tail_empty = 0
+                    live.add(got.latency_ms)
             else:
+                if got.has_nan():
+                    nan += 1
                 for kind, detail in check.add(got.sonic_version, got.sonic):
-                    if on_problem is not None:
+                    if on_problem is not None and kind not in told:
+                        told.add(kind)
                         on_problem(kind, detail)
-            if got.latency_ms is not None:
-                hist.add(got.latency_ms)
             if on_message is not None:
                 on_message(got)
+    if end == "stopped" and count is not None:
+        problem("stopped_early", f"no message for {timeout_s:g} s after {n} of {count}")
     rate = (n - 1) / (last - first) if n > 1 and last > first else 0.0
-    lat = hist.summary()
+    bad = dict(sorted(sub.rejected.counts.items()))
     out = {
-        "endpoint": endpoint, "protocol": protocol, "received": n, "rate_hz": rate,
-        "nan_messages": nan, "stale_messages": None if is_sonic else stale,
-        "single_view_messages": None if is_sonic else single, "no_person_messages": None if is_sonic else empty,
-        "lost": check.lost if is_sonic else lost, "bad_messages": check.problems["bad_message"],
-        "latency_ms": {"p50": lat["p50"], "p99": lat["p99"], "max": lat["max"], "count": lat["count"]},
+        "endpoint": endpoint, "protocol": protocol, "received": n, "rate_hz": rate, "end": end,
+        "nan_messages": nan if is_sonic else bad.get("non_finite", 0) + bad.get("time", 0),
+        "stale_messages": None if is_sonic else stale,
+        "single_view_messages": None if is_sonic else single,
+        "blending_messages": None if is_sonic else blending,
+        "no_person_messages": None if is_sonic else empty,
+        "lost": check.lost if is_sonic else lost, "bad_messages": sum(bad.values()), "bad_reasons": bad,
+        "latency_ms": _lat(live), "stale_age_ms": _lat(stale_age),
+        "after_last_fresh": None if is_sonic else {"stale": tail_stale, "no_person": tail_empty},
+        "publishers": None if is_sonic else publishers,
         "problems": dict(check.problems), "problem_details": dict(check.first_detail),
     }
     if is_sonic:
         out["versions"] = {str(v): c for v, c in sorted(check.versions.items())}
     return out
+
+
+def _who(p: object) -> str:
+    return "an unnamed publisher" if p is None else p.describe()  # type: ignore[attr-defined]
 
 
 def _line(got: Received) -> str:
@@ -117,11 +167,35 @@ def _line(got: Received) -> str:
     head = f"seq {m.seq} t {m.timestamp:.3f}s people {len(m.people)}"
     for p in m.people:
         x = p.root_position
-        flags = "".join([" single-view" if p.single_view else "", " stale" if p.stale else ""])
+        flags = "".join([" single-view" if p.single_view else "", " stale" if p.stale else "",
+                         " blending" if p.blending else ""])
         head += f" | id {p.person_id} root [{x[0]:+.3f} {x[1]:+.3f} {x[2]:+.3f}] m{flags}"
     if got.latency_ms is not None:
         head += f" | latency {got.latency_ms:.1f} ms"
     return head
+
+
+def _ending(summary: dict, timeout_s: float, elapsed_s: float) -> str:
+    """The closing lines of ``mvfuse listen``: why it stopped, then the counts."""
+    fmt = lambda v: "-" if v is None else f"{v:.1f}"  # noqa: E731
+    why = {"count": "reached --count",
+           "no_message": f"nothing received within {timeout_s:g} s (is a publisher running at "
+                         f"{summary['endpoint']}?)",
+           "stopped": f"the stream stopped: no message for {timeout_s:g} s after {summary['received']}"}[summary["end"]]
+    lat, old = summary["latency_ms"], summary["stale_age_ms"]
+    line = (f"received {summary['received']} in {elapsed_s:.1f} s ({why}), rate {summary['rate_hz']:.1f} Hz, "
+            f"latency p50 {fmt(lat['p50'])} ms p99 {fmt(lat['p99'])} ms, nan {summary['nan_messages']}, ")
+    if "versions" in summary:
+        line += f"versions {summary['versions']}, lost {summary['lost']}"
+    else:
+        tail = summary["after_last_fresh"]
+        line += (f"stale {summary['stale_messages']} (age p50 {fmt(old['p50'])} ms; {tail['stale']} stale and "
+                 f"{tail['no_person']} no-person after the last fresh one), single-view "
+                 f"{summary['single_view_messages']}, blending {summary['blending_messages']}, "
+                 f"no person {summary['no_person_messages']}, lost {summary['lost']}, "
+                 f"publishers {summary['publishers'] or '-'}")
+    bad = f"; bad messages {summary['bad_reasons']}" if summary["bad_messages"] else ""
+    return line + bad + f"; problems {summary['problems'] or 'none'}"
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -141,14 +215,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        lat = summary["latency_ms"]
-        fmt = lambda v: "-" if v is None else f"{v:.1f}"  # noqa: E731
-        print(f"received {summary['received']} in {time.monotonic() - t0:.1f} s, rate {summary['rate_hz']:.1f} Hz, "
-              f"latency p50 {fmt(lat['p50'])} ms p99 {fmt(lat['p99'])} ms, nan {summary['nan_messages']}, "
-              + (f"versions {summary['versions']}, lost {summary['lost']}" if "versions" in summary else
-                 f"stale {summary['stale_messages']}, single-view {summary['single_view_messages']}, "
-                 f"no person {summary['no_person_messages']}")
-              + f"; problems {summary['problems'] or 'none'}", file=sys.stderr)
+        print(_ending(summary, args.timeout, time.monotonic() - t0), file=sys.stderr)
     if not summary["received"]:
         return 1
     return 2 if summary["problems"] else 0
@@ -163,11 +230,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                         f"{SONIC_DEFAULT_ENDPOINT}, SONIC's deployment port)")
     p.add_argument("--count", type=int, default=None, help="stop after N messages (default: until --timeout)")
     p.add_argument("--timeout", type=float, default=5.0,
-                   help="stop when no message arrives for this many seconds (default 5)")
+                   help="stop when no good message arrives for this many seconds (default 5); the summary's 'end' "
+                        "says which: 'no_message' (nothing since the start: exit 1) or 'stopped' (the stream went "
+                        "silent)")
     p.add_argument("--protocol", choices=LISTEN_PROTOCOLS, default="mvfuse",
                    help="stream protocol (default mvfuse); sonic: a SONIC stream of any version, decoded by its "
                         "header and checked by SONIC's rules (sonic-v2 / sonic-v3: that version only)")
     p.add_argument("--json", action="store_true",
-                   help="print only one JSON summary object (received, rate_hz, nan_messages, stale_messages, "
-                        "latency_ms, problems, ...); exit code 1: nothing received, 2: problems found")
+                   help="print only one JSON summary object (received, end, rate_hz, bad_reasons, latency_ms, "
+                        "stale_age_ms, publishers, problems, ...); exit code 1: nothing received, 2: problems found "
+                        "(bad messages, a publisher change, sequence errors, stopped before --count)")
     p.set_defaults(func=_run)

@@ -28,7 +28,7 @@ import zmq
 from scipy.spatial.transform import Rotation
 
 from multiview.teleop import schema
-from multiview.teleop.schema import PersonState, StreamMessage
+from multiview.teleop.schema import PersonState, PublisherId, StreamMessage
 from multiview.teleop.sonic import SonicEncoder
 from multiview.teleop.stats import RuntimeStats
 
@@ -249,6 +249,7 @@ class StreamPublisher:
         # The bound address, with the port filled in when asked for ``tcp://127.0.0.1:*``.
         self.endpoint = self._sock.getsockopt_string(zmq.LAST_ENDPOINT)
         self.seq = 0
+        self.identity = PublisherId.new()  # in every mvfuse header: listeners tell restarts and other processes apart
         self._wall_offset = time.time() - time.monotonic()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -281,7 +282,7 @@ class StreamPublisher:
         else:
             timestamp, source_time, people = got
         return StreamMessage(seq=self.seq, timestamp=timestamp, publish_time=wall, source_time=source_time,
-                             camera_names=self.camera_names, people=people)
+                             camera_names=self.camera_names, people=people, publisher=self.identity)
 
     def publish_once(self, now: float | None = None) -> StreamMessage:
         """Build and send one message now; returns it."""

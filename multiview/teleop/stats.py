@@ -63,21 +63,29 @@ class Histogram:
 
 
 class FaultLog:
-    """Counts faults by kind and logs each kind once, when it first happens (then only counts)."""
+    """Counts faults by kind and logs each kind once, when it first happens (then only counts).
 
-    def __init__(self) -> None:
+    ``label`` names what is counted in that one log line (``fault``, ``bad message``);
+    ``log_first=False`` only counts (for a caller that reports the first of each kind itself).
+    """
+
+    def __init__(self, label: str = "fault", log_first: bool = True) -> None:
+        self.label = label
+        self.log_first = log_first
         self._lock = threading.Lock()
         self.counts: dict[str, int] = {}
         self.first_detail: dict[str, str] = {}
 
-    def report(self, kind: str, detail: str = "") -> None:
+    def report(self, kind: str, detail: str = "") -> bool:
+        """Count one ``kind``; True the first time (when it is logged)."""
         with self._lock:
             n = self.counts.get(kind, 0) + 1
             self.counts[kind] = n
             if n == 1:
                 self.first_detail[kind] = detail
-        if n == 1:
-            log.warning("fault %s%s (logged once; counted from now on)", kind, f": {detail}" if detail else "")
+        if n == 1 and self.log_first:
+            log.warning("%s %s%s (logged once; counted from now on)", self.label, kind, f": {detail}" if detail else "")
+        return n == 1
 
     def summary_lines(self) -> list[str]:
         with self._lock:

@@ -18,7 +18,8 @@ import zmq
 
 from multiview.teleop import schema, sonic
 from multiview.teleop.publisher import PROTOCOLS, SONIC_PROTOCOLS
-from multiview.teleop.schema import StreamMessage
+from multiview.teleop.schema import StreamFormatError, StreamMessage
+from multiview.teleop.stats import FaultLog
 
 # What a subscriber reads: the published protocols, and "sonic" for a SONIC stream of any version.
 LISTEN_PROTOCOLS = (*PROTOCOLS, "sonic")
@@ -58,18 +59,23 @@ class StreamSubscriber:
     the subscriber decodes by the header alone and never checks the version; see
     :class:`~multiview.teleop.sonic_check.SonicStreamCheck` for that).
     ``conflate=True`` keeps only the newest SONIC message (single-frame messages only; a
-    robot controller that wants the latest pose). Malformed messages raise
-    :class:`~multiview.teleop.schema.StreamFormatError` / ``SonicFormatError``.
+    robot controller that wants the latest pose).
+
+    A malformed message never ends the stream: it is skipped, counted in :attr:`rejected`
+    by reason (:data:`~multiview.teleop.schema.REASONS` for mvfuse, ``undecodable`` for
+    SONIC) and logged once per reason (logger ``mvfuse.teleop``); ``recv`` goes on waiting
+    for a good one within its timeout (``log_bad=False``: count only, the caller reports).
     """
 
     def __init__(self, endpoint: str, protocol: str = "mvfuse", conflate: bool = False,
-                 context: zmq.Context | None = None) -> None:
+                 context: zmq.Context | None = None, log_bad: bool = True) -> None:
         if protocol not in LISTEN_PROTOCOLS:
             raise ValueError(f"unknown protocol '{protocol}', expected one of {LISTEN_PROTOCOLS}")
         if conflate and protocol == "mvfuse":
             raise ValueError(f"conflate works only with single-frame messages (protocols {(*SONIC_PROTOCOLS, 'sonic')})")
         self.endpoint = endpoint
         self.protocol = protocol
+        self.rejected = FaultLog("bad message", log_first=log_bad)
         self._ctx = context or zmq.Context.instance()
         self._sock = self._ctx.socket(zmq.SUB)
         self._sock.setsockopt(zmq.LINGER, 0)
@@ -84,12 +90,23 @@ class StreamSubscriber:
             raise ValueError(f"cannot connect to {endpoint!r}: {exc}") from None
 
     def recv(self, timeout_s: float | None = None) -> Received | None:
-        """The next message, or ``None`` if none arrives within ``timeout_s`` (None: wait)."""
-        timeout_ms = None if timeout_s is None else max(0, int(timeout_s * 1e3))
-        if not self._sock.poll(timeout_ms):
-            return None
-        frames = self._sock.recv_multipart()
-        now = time.time()
+        """The next good message, or ``None`` if none arrives within ``timeout_s`` (None: wait).
+        Malformed messages in between are counted (:attr:`rejected`) and skipped."""
+        deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
+        while True:
+            timeout_ms = None if deadline is None else max(0, int((deadline - time.monotonic()) * 1e3))
+            if not self._sock.poll(timeout_ms):
+                return None
+            frames = self._sock.recv_multipart()
+            now = time.time()
+            try:
+                return self._decode(frames, now)
+            except StreamFormatError as exc:
+                self.rejected.report(exc.reason, str(exc))
+            except sonic.SonicFormatError as exc:
+                self.rejected.report("undecodable", str(exc))
+
+    def _decode(self, frames: list[bytes], now: float) -> Received:
         if self.protocol == "mvfuse":
             return Received(now, message=schema.decode(frames))
         if len(frames) != 1:
