@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,6 +63,7 @@ def build_runtime(args: argparse.Namespace) -> TeleopSetup:
     from multiview.teleop.estimator import ReplayEstimator, Sam3dBodyEstimator
     from multiview.teleop.filters import BodyFilterParams, OneEuroParams
     from multiview.teleop.fuse import pipeline_fuse
+    from multiview.teleop.motion import StepLimit
     from multiview.teleop.publisher import PoseBuffer, StreamPublisher
     from multiview.teleop.runtime import RuntimeConfig, TeleopRuntime
     from multiview.teleop.sources import ReplayFaults, capture_sources, live_sources, parse_source_spec
@@ -115,8 +117,10 @@ def build_runtime(args: argparse.Namespace) -> TeleopSetup:
         rotation=OneEuroParams(args.filter_min_cutoff, args.filter_beta / 2))
     config = RuntimeConfig(tolerance_s=args.tolerance, stale_after_s=args.stale_after, hold_s=args.hold, filter=filt)
     endpoint = args.publish or default_endpoint(args.protocol)
+    step_limit = StepLimit(args.max_step, math.radians(args.max_turn)) if args.max_step or args.max_turn else None
     pub = StreamPublisher(PoseBuffer(args.stale_after, args.hold), endpoint, rate_hz=args.rate, lag_s=args.lag,
-                          protocol=args.protocol, camera_names=tuple(rig.names), person=args.person)
+                          protocol=args.protocol, camera_names=tuple(rig.names), person=args.person,
+                          step_limit=step_limit)
     recorder = None
     if args.record is not None:
         from multiview.teleop.recorder import SessionRecorder
@@ -146,6 +150,9 @@ def _run(args: argparse.Namespace) -> int:
     for name, v in (("--rate", args.rate), ("--speed", args.speed)):
         if v <= 0:
             raise ValueError(f"{name} must be > 0, got {v}")
+    for name, v in (("--max-step", args.max_step), ("--max-turn", args.max_turn)):
+        if v < 0:
+            raise ValueError(f"{name} must be >= 0 (0: no bound), got {v}")
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration must be > 0, got {args.duration}")
     logging.basicConfig(level=logging.WARNING, format="mvfuse teleop: %(message)s")
@@ -216,6 +223,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--tolerance", type=float, default=0.012, help="max timestamp difference within a frame set, s")
     g.add_argument("--stale-after", type=float, default=0.15, help="mark held poses stale after this many s")
     g.add_argument("--hold", type=float, default=0.5, help="report no person after this many s without a fused frame")
+    g.add_argument("--max-step", type=float, default=0.05, metavar="METRES",
+                   help="the most the published root or any joint moves per tick (default 0.05: 2.5 m/s at 50 Hz); a "
+                        "farther new estimate (a view dropping in or out, a single-view fallback) is blended toward "
+                        "and flagged 'blending'; 0: no bound. E.g. mvfuse teleop --source synthetic:20 --max-step 0.03")
+    g.add_argument("--max-turn", type=float, default=10.0, metavar="DEGREES",
+                   help="the most the published root orientation turns per tick (default 10); 0: no bound")
     g = p.add_argument_group("live filter (One Euro)")
     g.add_argument("--no-filter", action="store_true", help="stream the fused poses unfiltered")
     g.add_argument("--filter-min-cutoff", type=float, default=2.0, help="Hz at rest (default 2)")

@@ -25,9 +25,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import zmq
-from scipy.spatial.transform import Rotation
 
 from multiview.teleop import schema
+from multiview.teleop.motion import StepLimit, StepLimiter, interpolate_person
 from multiview.teleop.schema import PersonState, PublisherId, StreamMessage
 from multiview.teleop.sonic import SonicEncoder
 from multiview.teleop.stats import RuntimeStats
@@ -48,35 +48,6 @@ class FusedSample:
     timestamp: float  # s, capture clock
     source_time: float  # s, wall clock: arrival of the newest camera frame behind it
     people: tuple[PersonState, ...]
-
-
-def _slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
-    """Slerp of ``(*, 4)`` wxyz quaternions (shortest arc), ``a`` in [0, 1]."""
-    q1 = np.where(np.sum(q0 * q1, axis=-1, keepdims=True) < 0, -q1, q1)
-    r0 = Rotation.from_quat(q0.reshape(-1, 4), scalar_first=True)
-    r1 = Rotation.from_quat(q1.reshape(-1, 4), scalar_first=True)
-    delta = (r0.inv() * r1).as_rotvec()
-    out = (r0 * Rotation.from_rotvec(a * delta)).as_quat(scalar_first=True)
-    return out.reshape(q0.shape)
-
-
-def interpolate_person(p0: PersonState, p1: PersonState, a: float) -> PersonState:
-    """The body a fraction ``a`` of the way from ``p0`` to ``p1`` (flags from the nearer one)."""
-    lerp = lambda x, y: (1.0 - a) * np.asarray(x, float) + a * np.asarray(y, float)  # noqa: E731
-    pose0 = Rotation.from_rotvec(np.asarray(p0.body_pose, float)).as_quat(scalar_first=True)
-    pose1 = Rotation.from_rotvec(np.asarray(p1.body_pose, float)).as_quat(scalar_first=True)
-    near = p0 if a < 0.5 else p1
-    joints = lerp(p0.joints, p1.joints)
-    return replace(
-        near,
-        root_position=joints[0].copy(),
-        root_quat_wxyz=_slerp(np.asarray(p0.root_quat_wxyz, float), np.asarray(p1.root_quat_wxyz, float), a),
-        transl=lerp(p0.transl, p1.transl),
-        joints=joints,
-        body_pose=Rotation.from_quat(_slerp(pose0, pose1, a), scalar_first=True).as_rotvec(),
-        betas=lerp(p0.betas, p1.betas),
-        view_weights=lerp(p0.view_weights, p1.view_weights),
-    )
 
 
 class PoseBuffer:
@@ -210,13 +181,15 @@ class StreamPublisher:
             read-only: SONIC leaves streaming mode if the version changes mid-session).
         camera_names: view order of ``view_weights``.
         stats: where send timings and counts go.
-        clock: monotonic clock (s), replaceable in tests.
+        step_limit: the most the published root and joints move per tick
+            (:class:`~multiview.teleop.motion.StepLimit`, default 5 cm and 10 degrees); ``None``: unbounded.
     """
 
     def __init__(self, buffer: PoseBuffer, endpoint: str = DEFAULT_ENDPOINT, rate_hz: float = 50.0,
                  lag_s: float | None = None, protocol: str = "mvfuse", camera_names: tuple[str, ...] = (),
                  stats: RuntimeStats | None = None, person: int | None = None,
-                 context: zmq.Context | None = None, lag_min_s: float = 0.02, lag_max_s: float = 0.5) -> None:
+                 context: zmq.Context | None = None, lag_min_s: float = 0.02, lag_max_s: float = 0.5,
+                 step_limit: StepLimit | None = StepLimit()) -> None:
         if rate_hz <= 0 or rate_hz > 2000:
             raise ValueError(f"rate_hz must be in (0, 2000], got {rate_hz}")
         if lag_s is not None and lag_s < 0:
@@ -235,6 +208,7 @@ class StreamPublisher:
             raise ValueError(f"unknown protocol '{protocol}', expected one of {PROTOCOLS}")
         self._protocol = protocol
         self.camera_names = tuple(camera_names)
+        self.limiter = None if step_limit is None else StepLimiter(step_limit)
         self.stats = stats or RuntimeStats()
         self._encode = make_encoder(protocol, person)
         self._ctx = context or zmq.Context.instance()
@@ -281,6 +255,8 @@ class StreamPublisher:
             timestamp, source_time, people = 0.0, wall, ()
         else:
             timestamp, source_time, people = got
+        if self.limiter is not None:
+            people = self.limiter(people)
         return StreamMessage(seq=self.seq, timestamp=timestamp, publish_time=wall, source_time=source_time,
                              camera_names=self.camera_names, people=people, publisher=self.identity)
 
@@ -307,6 +283,8 @@ class StreamPublisher:
             self.stats.incr("no_person_messages")
         elif msg.stale:
             self.stats.incr("stale_messages")
+        if msg.blending:
+            self.stats.incr("blending_messages")
         if msg.people:
             self.stats.record("age_at_publish", (msg.publish_time - msg.source_time) * 1e3)
         self.stats.record("lag", self.lag_s * 1e3)
