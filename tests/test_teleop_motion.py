@@ -118,3 +118,141 @@ def test_view_drop_out_and_in_never_jumps_the_published_body():
              and m.seq > max(single_seq)]
     assert after and all(np.linalg.norm(m.people[0].transl - truth(m.timestamp)) < 0.01 for m in after)
     assert rt.stats.counters["blending_messages"] >= len(blend_seq)  # counted at the sender (some may be lost)
+
+
+# --- the predicting publisher ------------------------------------------------------------------
+
+def _moving(t: float, v: np.ndarray = np.array([0.8, -0.3, 0.1]), w: float = 2.0) -> PersonState:
+    """A body translating at ``v`` m/s and turning at ``w`` rad/s about z (root and joint 4)."""
+    rot = Rotation.from_rotvec([0, 0, w * t])
+    joints = np.linspace(0, 0.7, 24)[:, None] * [0.1, 0.2, 1.0] + [0, 0, 0.9] + v * t
+    pose = np.zeros((21, 3))
+    pose[3] = [0, w * t, 0]
+    return PersonState(0, joints[0].copy(), rot.as_quat(scalar_first=True), v * t, joints, pose, np.zeros(10),
+                       np.array([0.5, 0.5]))
+
+
+def _buffer(times: np.ndarray, **kw) -> PoseBuffer:
+    from multiview.teleop.publisher import FusedSample
+
+    buf = PoseBuffer(**kw)
+    for t in times:
+        buf.push(FusedSample(float(t), float(t), float(t), (_moving(float(t)),)), arrival=float(t) + 0.04)
+    return buf
+
+
+@pytest.mark.parametrize("velocity_frames", [1, 2, 3])
+def test_prediction_is_exact_for_constant_velocity(velocity_frames):
+    times = np.arange(6) / 30.0
+    buf = _buffer(times)
+    for ahead in (0.0, 0.02, 0.05, 0.09):
+        t = times[-1] + ahead
+        ts, src, (p,) = buf.query(t, now=times[-1] + 0.04, horizon_s=0.1, velocity_frames=velocity_frames)
+        want = _moving(t)
+        assert ts == pytest.approx(t) and src == times[-1]
+        np.testing.assert_allclose(p.joints, want.joints, atol=1e-12)
+        np.testing.assert_allclose(p.transl, want.transl, atol=1e-12)
+        assert root_turn_rad(p.root_quat_wxyz, want.root_quat_wxyz) < 1e-9
+        np.testing.assert_allclose(p.body_pose, want.body_pose, atol=1e-9)
+
+
+def test_prediction_stops_at_the_horizon_and_needs_recent_frames():
+    times = np.arange(4) / 30.0
+    buf = _buffer(times)
+    far = times[-1] + 0.5
+    ts, _, (p,) = buf.query(far, now=times[-1] + 0.05, horizon_s=0.1)
+    np.testing.assert_allclose(p.joints, _moving(times[-1] + 0.1).joints, atol=1e-12)  # held at the horizon
+    assert ts == pytest.approx(times[-1] + 0.1)
+    # Without a horizon the newest frame is held (the interpolating mode's behaviour).
+    _, _, (p,) = buf.query(far, now=times[-1] + 0.05)
+    np.testing.assert_allclose(p.joints, _moving(times[-1]).joints, atol=1e-12)
+    # Two frames further apart than stale_after_s give no velocity: the newest is held.
+    gap = _buffer(np.array([0.0, 0.3]), stale_after_s=0.15, hold_s=0.5)
+    _, _, (p,) = gap.query(0.35, now=0.34, horizon_s=0.1)
+    np.testing.assert_allclose(p.joints, _moving(0.3).joints, atol=1e-12)
+
+
+def test_predicting_publisher_sends_the_pose_at_the_send_time():
+    times = np.arange(5) / 30.0
+    with StreamPublisher(_buffer(times), "tcp://127.0.0.1:*", mode="predict", horizon_s=0.1, step_limit=None,
+                         camera_names=("a", "b")) as pub:
+        assert pub.send_on_fresh  # the mvfuse protocol: fresh frames go out at once
+        msg = pub.message_at(times[-1] + 0.03)
+        assert msg.timestamp == pytest.approx(times[-1] + 0.03)
+        np.testing.assert_allclose(msg.people[0].joints, _moving(times[-1] + 0.03).joints, atol=1e-12)
+        pub.publish_once(times[-1] + 0.03)
+        pub.publish_once(times[-1] + 0.5)
+        h = pub.stats.histograms["horizon"]  # how far each message was predicted, capped at horizon_s
+        assert h.n == 2 and h.min == pytest.approx(30.0) and h.max == pytest.approx(100.0)
+    with StreamPublisher(PoseBuffer(), "tcp://127.0.0.1:*", mode="predict", protocol="sonic-v3") as pub:
+        assert not pub.send_on_fresh  # SONIC counts one frame per 50 Hz step: the fixed rate stays
+    with pytest.raises(ValueError, match="mode"):
+        StreamPublisher(PoseBuffer(), "tcp://127.0.0.1:*", mode="guess")
+
+
+def test_send_schedule():
+    from multiview.teleop.publisher import next_send
+
+    assert next_send(1.0, 0.98, None, 0.005) == 1.0  # nothing fresh: the tick
+    assert next_send(1.0, 0.98, 0.983, 0.005) == pytest.approx(0.985)  # fresh, but min gap after the last send
+    assert next_send(1.0, 0.97, 0.99, 0.005) == 0.99  # fresh, gap satisfied: at once
+    assert next_send(1.0, 0.998, 0.999, 0.005) == 1.0  # the tick comes first
+
+
+def test_predicting_stream_on_the_wire_follows_constant_velocity_exactly():
+    """Fused frames at 30 fps of a body at constant velocity, 40 ms late; the threaded publisher
+    sends on its clock and on fresh frames: every message is the exact pose at its own timestamp."""
+    from multiview.teleop.publisher import FusedSample
+
+    buf = PoseBuffer()
+    stop = threading.Event()
+    with StreamPublisher(buf, "tcp://127.0.0.1:*", mode="predict", horizon_s=0.1, step_limit=None,
+                         camera_names=("a", "b")) as pub, StreamSubscriber(pub.endpoint) as sub:
+        time.sleep(0.3)
+        t0 = time.monotonic()
+
+        def feed() -> None:
+            k = 0
+            while not stop.is_set():
+                t_cap = t0 + k / 30
+                wait = t_cap + 0.04 - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                buf.push(FusedSample(t_cap, t_cap - t0, time.time(), (_moving(t_cap - t0),)))
+                k += 1
+
+        th = threading.Thread(target=feed, daemon=True)
+        th.start()
+        pub.start()
+        got = []
+        while time.monotonic() < t0 + 1.2:
+            r = sub.recv(0.5)
+            if r is not None and r.message.people and not r.message.stale:
+                got.append(r.message)
+        stop.set()
+        th.join()
+    assert len(got) > 30
+    seqs = [m.seq for m in got]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+    for m in got[3:]:  # past the first frames (no velocity yet)
+        np.testing.assert_allclose(m.people[0].joints, _moving(m.timestamp).joints, atol=1e-9)
+
+
+def test_bench_publish_scores_modes_against_a_closed_form_truth():
+    """Constant velocity: the predicting stream is exact at its send time, the interpolating one
+    trails by its lag (error = speed x lag); the predicting mode's added latency is the fusion time."""
+    from multiview.bench.publish import FusedRun, simulate
+
+    times = np.arange(90) / 30.0
+    run = FusedRun(times, [(_moving(t, w=0.0),) for t in times], np.full(90, 0.002), times,
+                   np.stack([_moving(t, w=0.0).joints for t in times]))
+    pred = simulate(run, "predict", 0.03, 0.0, 50.0, 0, 0.1, None)
+    interp = simulate(run, "interpolate", 0.03, 0.0, 50.0, 0, 0.1, None)
+    assert pred["error_at_send_mm"]["joints_mean"] < 1e-6 and pred["pose_age_at_send_ms"]["p50"] == pytest.approx(0.0)
+    # Only the start-up blends (the first frame is held until a second gives a velocity).
+    assert pred["added_latency_ms"]["p99"] == pytest.approx(2.0) and pred["blending_messages"] == 1
+    speed_mm_per_ms = np.linalg.norm([0.8, -0.3, 0.1])
+    age = interp["pose_age_at_send_ms"]["p50"]
+    assert age > 30  # the lag: the 30 ms delay plus about a period
+    assert interp["error_at_send_mm"]["joints_mean"] == pytest.approx(speed_mm_per_ms * age, rel=0.05)
+    assert interp["error_at_timestamp_mm"]["joints_mean"] < 1e-6

@@ -17,6 +17,7 @@ _BENCHMARKS: tuple[str, ...] = (
     "bridge",
     "calib",
     "teleop",
+    "publish",
     "fusion",
     "reconstruct",
 )

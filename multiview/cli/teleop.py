@@ -13,6 +13,7 @@ from pathlib import Path
 from multiview.cli import add_subcommand
 from multiview.teleop.publisher import (
     DEFAULT_ENDPOINT,
+    MODES,
     PROTOCOLS,
     SONIC_DEFAULT_ENDPOINT,
     SONIC_PROTOCOLS,
@@ -120,7 +121,7 @@ def build_runtime(args: argparse.Namespace) -> TeleopSetup:
     step_limit = StepLimit(args.max_step, math.radians(args.max_turn)) if args.max_step or args.max_turn else None
     pub = StreamPublisher(PoseBuffer(args.stale_after, args.hold), endpoint, rate_hz=args.rate, lag_s=args.lag,
                           protocol=args.protocol, camera_names=tuple(rig.names), person=args.person,
-                          step_limit=step_limit)
+                          step_limit=step_limit, mode=args.mode, horizon_s=args.horizon)
     recorder = None
     if args.record is not None:
         from multiview.teleop.recorder import SessionRecorder
@@ -130,7 +131,8 @@ def build_runtime(args: argparse.Namespace) -> TeleopSetup:
                             cam_from_world={c.name: c.R for c in rig})
     desc = (f"{len(sources)} cameras {rig.names} from {args.source}, estimator {estimator_name}, "
             f"{args.protocol} at {args.rate:g} Hz on {pub.endpoint} "
-            f"(lag {'auto' if args.lag is None else f'{args.lag * 1e3:.0f} ms'})")
+            + (f"(predicting up to {args.horizon * 1e3:.0f} ms ahead{', sending fresh frames at once' if pub.send_on_fresh else ''})"
+               if args.mode == "predict" else f"(interpolating, lag {'auto' if args.lag is None else f'{args.lag * 1e3:.0f} ms'})"))
     return TeleopSetup(runtime, rig, desc, workdir, recorder)
 
 
@@ -150,6 +152,11 @@ def _run(args: argparse.Namespace) -> int:
     for name, v in (("--rate", args.rate), ("--speed", args.speed)):
         if v <= 0:
             raise ValueError(f"{name} must be > 0, got {v}")
+    if args.lag is not None and args.mode != "interpolate":
+        raise ValueError("--lag sets the interpolating mode's lag: add --mode interpolate (the default, predict, "
+                         "sends the newest pose carried forward to the send time)")
+    if not 0 <= args.horizon <= 1:
+        raise ValueError(f"--horizon must be in [0, 1] s, got {args.horizon}")
     for name, v in (("--max-step", args.max_step), ("--max-turn", args.max_turn)):
         if v < 0:
             raise ValueError(f"{name} must be >= 0 (0: no bound), got {v}")
@@ -209,9 +216,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "tracked")
     p.add_argument("--person", type=int, default=None, help="sonic-v2/v3: the person id to send (default: lowest id)")
     p.add_argument("--rate", type=float, default=50.0, help="publish rate in Hz, independent of the cameras (default 50)")
+    p.add_argument("--mode", choices=MODES, default="predict",
+                   help="predict (default): the newest fused pose carried forward to the send time at constant "
+                        "velocity (at most --horizon), and, for the mvfuse protocol, a fresh fused frame sent at once; "
+                        "interpolate: the pose --lag in the past, between two fused frames (smoother, older). "
+                        "docs/stream_schema.md compares them. E.g. mvfuse teleop --source synthetic:20 --mode interpolate")
+    p.add_argument("--horizon", type=float, default=0.1, metavar="SECONDS",
+                   help="predict mode: the longest prediction past the newest fused frame; later ticks hold that "
+                        "prediction (default 0.1)")
     p.add_argument("--lag", type=_lag, default=None, metavar="SECONDS|auto",
-                   help="how far the stream trails capture, to interpolate between fused frames; default auto: "
-                        "the recent pipeline delay (90th percentile) plus one frame period, adapted slowly")
+                   help="interpolate mode: how far the stream trails capture, to interpolate between fused frames; "
+                        "default auto: the recent pipeline delay (90th percentile) plus one frame period, adapted slowly")
     p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C or the replay ends)")
     p.add_argument("--stats", action="store_true", help="print per-stage latency and counters every second")
     p.add_argument("--stats-out", default=None,

@@ -59,7 +59,8 @@ def interpolate_person(p0: PersonState, p1: PersonState, a: float) -> PersonStat
 
 def root_turn_rad(q0: np.ndarray, q1: np.ndarray) -> float:
     """Angle (rad) between two wxyz root orientations."""
-    return float(2.0 * np.arccos(np.clip(abs(float(np.dot(q0, q1))), 0.0, 1.0)))
+    r0, r1 = Rotation.from_quat(q0, scalar_first=True), Rotation.from_quat(q1, scalar_first=True)
+    return float((r0.inv() * r1).magnitude())  # atan2-based: exact near zero, where arccos(|q0.q1|) is not
 
 
 @dataclass(frozen=True)

@@ -2,13 +2,23 @@
 
 Cameras deliver fused frames at their rate (e.g. 30 fps, irregular under load); the
 robot wants a steady stream (default 50 Hz). The publisher keeps the last fused frames
-in a :class:`PoseBuffer` and, every tick, interpolates the pose at ``now - lag``
-(linear for positions, slerp for rotations). Ticks should fall between two fused frames,
-so the lag must cover the pipeline's delay (capture to fused frame, mostly the estimator)
-plus one camera period; a later tick holds the newest pose (never extrapolates). With
-``lag_s=None`` (``--lag auto``, the default) the publisher sets it itself, like a jitter
-buffer: the 90th percentile of the recent delays plus the median period, approached
-slowly (5 ms per second at most) so the stream's clock never visibly jumps.
+in a :class:`PoseBuffer` and, every tick, sends one of two things (``mode``):
+
+* ``predict`` (``mvfuse teleop``'s default): the newest fused pose carried forward to the
+  send time at constant linear and angular velocity (taken over the last
+  ``velocity_frames`` frame intervals), at most ``horizon_s`` past that frame. With
+  ``send_on_fresh`` (the default for the mvfuse protocol) a fresh fused frame also goes out
+  at once, so it never waits for a tick (:func:`next_send`).
+* ``interpolate`` (this class's default): the pose at ``now - lag``, interpolated between
+  two fused frames (linear for positions, slerp for rotations). Ticks should fall between
+  two fused frames, so the lag must cover the pipeline's delay (capture to fused frame,
+  mostly the estimator) plus one camera period; a later tick holds the newest pose. With
+  ``lag_s=None`` (``--lag auto``) the publisher sets it itself, like a jitter buffer: the
+  90th percentile of the recent delays plus the median period, approached slowly (5 ms
+  per second at most) so the stream's clock never visibly jumps.
+
+docs/stream_schema.md compares the two, measured. Either way a per-tick bound
+(:class:`~multiview.teleop.motion.StepLimiter`) keeps a view change from jumping the body.
 
 Freshness, per person: no new fused frame for ``stale_after_s`` marks the held pose
 ``stale``; after ``hold_s`` the person is dropped (a message with no people means
@@ -62,6 +72,7 @@ class PoseBuffer:
         self._delays: deque[float] = deque(maxlen=128)  # arrival - t_host of recent samples, s
         self._last_seen: dict[int, tuple[PersonState, float, float]] = {}  # id -> (state, t_host, arrival)
         self._lock = threading.Lock()
+        self.fresh = threading.Event()  # set by every accepted push (a publisher that sends on fresh frames waits on it)
 
     def push(self, sample: FusedSample, arrival: float | None = None) -> bool:
         """Add a sample (``arrival``: host monotonic s, default now). Returns False, and keeps
@@ -74,7 +85,8 @@ class PoseBuffer:
             self._delays.append(arrival - sample.t_host)
             for p in sample.people:
                 self._last_seen[p.person_id] = (p, sample.t_host, arrival)
-            return True
+        self.fresh.set()
+        return True
 
     def clear(self) -> None:
         with self._lock:
@@ -93,10 +105,22 @@ class PoseBuffer:
             times = np.array([s.t_host for s, _ in self._samples])
         return float(np.percentile(delays, 90) + np.median(np.diff(times)))
 
-    def query(self, t_host: float, now: float | None = None) -> tuple[float, float, tuple[PersonState, ...]] | None:
+    def newest_t_host(self) -> float | None:
+        """Host-mapped capture time (s) of the newest sample; ``None`` before any."""
+        with self._lock:
+            return self._samples[-1][0].t_host if self._samples else None
+
+    def query(self, t_host: float, now: float | None = None, horizon_s: float = 0.0,
+              velocity_frames: int = 2) -> tuple[float, float, tuple[PersonState, ...]] | None:
         """``(timestamp, source_time, people)`` at host time ``t_host``; ``None`` before any sample.
 
         ``now`` (host monotonic s, default now) decides staleness from sample arrivals.
+        Between two samples the pose is interpolated. Past the newest sample it is held, or,
+        with ``horizon_s > 0``, extrapolated at constant linear and angular velocity up to
+        ``horizon_s`` past the newest (then held there). The velocity is the mean over the last
+        ``velocity_frames`` frame intervals (newest sample and the one that many back: exact for
+        constant velocity; a longer span averages the per-frame noise out of the velocity); samples
+        more than ``stale_after_s`` per interval apart give no velocity (held).
         """
         now = time.monotonic() if now is None else now
         with self._lock:
@@ -119,6 +143,12 @@ class PoseBuffer:
         elif j == len(samples):
             s0 = s1 = samples[-1][0]
             a = 0.0
+            span = min(velocity_frames, len(samples) - 1)  # frame intervals the velocity is taken over
+            back = samples[-1 - span][0]
+            if horizon_s > 0 and span > 0 and 0 < s1.t_host - back.t_host <= self.stale_after_s * span:
+                s0 = back
+                target = min(t_host, s1.t_host + horizon_s)
+                a = float((target - s0.t_host) / (s1.t_host - s0.t_host))
         else:
             s0, s1 = samples[j - 1][0], samples[j][0]
             a = float((t_host - s0.t_host) / (s1.t_host - s0.t_host))
@@ -141,6 +171,26 @@ class PoseBuffer:
             stale = now - arrival > self.stale_after_s or (pid not in by0 and pid not in by1)
             people.append(replace(p, stale=stale))
         return timestamp, source_time, tuple(people)
+
+
+MODES = ("interpolate", "predict")
+# A fresh fused frame goes out no sooner than this share of a period after the previous message:
+# it waits at most 5 ms at 50 Hz, and the stream never sends more than 4 messages a period.
+FRESH_MIN_GAP = 0.25
+
+
+def next_send(next_tick: float, last_send: float | None, fresh_at: float | None, min_gap_s: float) -> float:
+    """When the publisher sends next (host monotonic s).
+
+    ``next_tick``: the fixed-rate clock's next tick. ``fresh_at``: when a fused frame not yet
+    sent arrived (``None``: none waiting, or the publisher does not send on fresh frames):
+    it goes out at once, but no sooner than ``min_gap_s`` after the last message, if that
+    comes before the tick. After a send at ``t`` the clock's next tick is ``t + period``.
+    """
+    if fresh_at is None:
+        return next_tick
+    soonest = fresh_at if last_send is None else max(fresh_at, last_send + min_gap_s)
+    return min(next_tick, soonest)
 
 
 Encoder = Callable[[StreamMessage], "list[bytes] | None"]
@@ -174,8 +224,18 @@ class StreamPublisher:
         endpoint: ZMQ endpoint to bind (default ``tcp://127.0.0.1:5556``, loopback only;
             ``tcp://127.0.0.1:*`` picks a free port, then read :attr:`endpoint`).
         rate_hz: publish rate, independent of the cameras.
-        lag_s: the pose sent at host time ``t`` is the one at ``t - lag_s``; ``None``: automatic
-            (see module doc), within ``[lag_min_s, lag_max_s]``.
+        mode: ``interpolate``: the pose at ``t - lag_s``, between two fused frames; ``predict``:
+            the newest fused pose carried forward to the send time ``t`` at constant velocity,
+            at most ``horizon_s`` past that frame (see module doc).
+        lag_s: interpolate mode: the pose sent at host time ``t`` is the one at ``t - lag_s``;
+            ``None``: automatic (see module doc), within ``[lag_min_s, lag_max_s]``.
+        horizon_s: predict mode: the longest prediction past the newest fused frame.
+        velocity_frames: predict mode: frame intervals the velocity is taken over (see
+            :meth:`PoseBuffer.query`).
+        send_on_fresh: also send as soon as a fused frame arrives (no sooner than
+            :data:`FRESH_MIN_GAP` of a period after the previous message; the fixed-rate clock restarts from it), so a
+            frame waits for no tick. Default: on in predict mode for the mvfuse protocol, off
+            otherwise (SONIC counts one ``frame_index`` per 50 Hz policy step).
         protocol: ``mvfuse`` (docs/stream_schema.md), ``sonic-v2`` or ``sonic-v3``
             (multiview.teleop.sonic); fixed for the publisher's life (:attr:`protocol` is
             read-only: SONIC leaves streaming mode if the version changes mid-session).
@@ -189,9 +249,18 @@ class StreamPublisher:
                  lag_s: float | None = None, protocol: str = "mvfuse", camera_names: tuple[str, ...] = (),
                  stats: RuntimeStats | None = None, person: int | None = None,
                  context: zmq.Context | None = None, lag_min_s: float = 0.02, lag_max_s: float = 0.5,
-                 step_limit: StepLimit | None = StepLimit()) -> None:
+                 step_limit: StepLimit | None = StepLimit(), mode: str = "interpolate", horizon_s: float = 0.1,
+                 velocity_frames: int = 2, send_on_fresh: bool | None = None) -> None:
         if rate_hz <= 0 or rate_hz > 2000:
             raise ValueError(f"rate_hz must be in (0, 2000], got {rate_hz}")
+        if mode not in MODES:
+            raise ValueError(f"unknown mode '{mode}', expected one of {MODES}")
+        if mode == "predict" and lag_s is not None:
+            raise ValueError("lag_s is the interpolating mode's; the predicting mode sends the pose at the send time")
+        if not 0 <= horizon_s <= 1.0:
+            raise ValueError(f"horizon_s must be in [0, 1] s, got {horizon_s}")
+        if velocity_frames < 1:
+            raise ValueError(f"velocity_frames must be >= 1, got {velocity_frames}")
         if lag_s is not None and lag_s < 0:
             raise ValueError(f"lag_s must be >= 0 (or None for automatic), got {lag_s}")
         if not 0 <= lag_min_s <= lag_max_s:
@@ -207,6 +276,10 @@ class StreamPublisher:
         if protocol not in PROTOCOLS:
             raise ValueError(f"unknown protocol '{protocol}', expected one of {PROTOCOLS}")
         self._protocol = protocol
+        self.mode = mode
+        self.horizon_s = horizon_s
+        self.velocity_frames = velocity_frames
+        self.send_on_fresh = (mode == "predict" and protocol == "mvfuse") if send_on_fresh is None else send_on_fresh
         self.camera_names = tuple(camera_names)
         self.limiter = None if step_limit is None else StepLimiter(step_limit)
         self.stats = stats or RuntimeStats()
@@ -247,9 +320,12 @@ class StreamPublisher:
 
     def message_at(self, now: float) -> StreamMessage:
         """The message for host monotonic time ``now`` (exposed for tests and the benchmark)."""
-        if self.auto_lag:
-            self._update_lag(now)
-        got = self.buffer.query(now - self.lag_s, now)
+        if self.mode == "predict":
+            got = self.buffer.query(now, now, self.horizon_s, self.velocity_frames)
+        else:
+            if self.auto_lag:
+                self._update_lag(now)
+            got = self.buffer.query(now - self.lag_s, now)
         wall = now + self._wall_offset
         if got is None:
             timestamp, source_time, people = 0.0, wall, ()
@@ -287,20 +363,35 @@ class StreamPublisher:
             self.stats.incr("blending_messages")
         if msg.people:
             self.stats.record("age_at_publish", (msg.publish_time - msg.source_time) * 1e3)
-        self.stats.record("lag", self.lag_s * 1e3)
+        if self.mode == "interpolate":
+            self.stats.record("lag", self.lag_s * 1e3)
+        else:
+            newest = self.buffer.newest_t_host()
+            if newest is not None:
+                self.stats.record("horizon", min(max(now - newest, 0.0), self.horizon_s) * 1e3)
         return msg
 
     def _run(self) -> None:
         period = 1.0 / self.rate_hz
         next_t = time.monotonic()
+        last_send: float | None = None
+        fresh_at: float | None = None
         while not self._stop.is_set():
             now = time.monotonic()
-            if now < next_t:
-                if self._stop.wait(next_t - now):
+            if self.send_on_fresh and fresh_at is None and self.buffer.fresh.is_set():
+                fresh_at = now
+            send_at = next_send(next_t, last_send, fresh_at, FRESH_MIN_GAP * period)
+            if now < send_at:
+                # Wake for a fresh frame too (when sending on them), else only for the tick or a stop.
+                wait = self.buffer.fresh if self.send_on_fresh and fresh_at is None else self._stop
+                wait.wait(send_at - now)
+                if self._stop.is_set():
                     break
-                now = time.monotonic()
+                continue
+            self.buffer.fresh.clear()
             self.publish_once(now)
-            next_t += period
+            last_send, fresh_at = now, None
+            next_t = now + period if send_at < next_t else next_t + period
             if now - next_t > 5 * period:  # fell far behind (machine suspended?): resync
                 self.stats.faults.report("publish_overrun", f"{(now - next_t) * 1e3:.0f} ms behind schedule")
                 next_t = now + period
