@@ -23,5 +23,6 @@ def test_demo_quick(tmp_path, capsys):
         gone = [w for w in line.split() if w.startswith("/") and not Path(w).exists()]
         assert not gone or "removed at exit" in line, line
     assert report["received"] >= 0.9 * 50 * 2.0 - 5
-    assert 45 < report["rate_hz"] < 55 and report["nan"] == 0
+    # 50 Hz ticks, plus each fresh fused frame sent at once (the default predicting mode): at most 80 Hz.
+    assert 45 < report["rate_hz"] < 80 and report["nan"] == 0
     assert report["with_person"] > 60 and report["fused_frames"] > 50
