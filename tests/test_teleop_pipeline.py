@@ -112,8 +112,8 @@ def test_stream_matches_reconstruct(capture_and_model, tmp_path):
     cap, model = capture_and_model
     result = reconstruct(cap, tmp_path / "rec", model=model, progress=False,
                          config=ReconstructConfig(sync="timestamps", smooth_window_s=0.0)).result
-    # Unfiltered: the stream is the offline per-frame fusion, interpolated in time.
-    got, summary = _teleop(cap, model, ["--no-filter"])
+    # Unfiltered, interpolating, unbounded: the stream is the offline per-frame fusion, interpolated in time.
+    got, summary = _teleop(cap, model, ["--no-filter", "--mode", "interpolate", "--max-step", "0", "--max-turn", "0"])
     # A pause of the whole (shared) machine shows as a camera stall and a publisher resync; the
     # runtime reports both and carries on. Any other fault is a failure.
     assert set(summary["faults"]) <= {"camera_stalled:cam0", "camera_stalled:cam1", "publish_overrun"}, summary["faults"]
@@ -124,7 +124,7 @@ def test_stream_matches_reconstruct(capture_and_model, tmp_path):
     # 50 Hz: the arrival gaps are 20 ms (one pause makes one long gap, not a slower stream).
     gaps = np.diff([r.recv_time for r in got])
     assert abs(np.median(gaps) - 0.02) < 0.002 and np.mean(gaps < 0.03) > 0.9, np.percentile(gaps, [5, 50, 95])
-    # Filtered: within the One Euro filter's lag of the offline poses.
+    # Filtered, with the defaults (predicting, bounded steps): within the filter's lag of the offline poses.
     got, _ = _teleop(cap, model, [])
     msgs = [r.message for r in got if r.message.people and not r.message.stale and r.message.timestamp > 0.3]
     err = np.array([e for m in msgs for e in _reference_error(result, m)])
