@@ -223,7 +223,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "docs/stream_schema.md compares them. E.g. mvfuse teleop --source synthetic:20 --mode interpolate")
     p.add_argument("--horizon", type=float, default=0.1, metavar="SECONDS",
                    help="predict mode: the longest prediction past the newest fused frame; later ticks hold that "
-                        "prediction (default 0.1)")
+                        "prediction (default 0.1; e.g. --horizon 0.06 for a fast estimator)")
     p.add_argument("--lag", type=_lag, default=None, metavar="SECONDS|auto",
                    help="interpolate mode: how far the stream trails capture, to interpolate between fused frames; "
                         "default auto: the recent pipeline delay (90th percentile) plus one frame period, adapted slowly")
@@ -243,7 +243,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "farther new estimate (a view dropping in or out, a single-view fallback) is blended toward "
                         "and flagged 'blending'; 0: no bound. E.g. mvfuse teleop --source synthetic:20 --max-step 0.03")
     g.add_argument("--max-turn", type=float, default=10.0, metavar="DEGREES",
-                   help="the most the published root orientation turns per tick (default 10); 0: no bound")
+                   help="the most the published root orientation turns per tick (default 10; e.g. --max-turn 20 for "
+                        "fast spins); 0: no bound")
     g = p.add_argument_group("live filter (One Euro)")
     g.add_argument("--no-filter", action="store_true", help="stream the fused poses unfiltered")
     g.add_argument("--filter-min-cutoff", type=float, default=2.0, help="Hz at rest (default 2)")

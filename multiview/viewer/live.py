@@ -55,11 +55,7 @@ class LiveViewer:
 
     def _loop(self) -> None:
         while not self._stop.is_set():
-            try:
-                got = self._sub.recv(timeout_s=0.1)
-            except ValueError as exc:  # a malformed message: say so, keep listening
-                self.panel.content = f"bad message: {exc}"
-                continue
+            got = self._sub.recv(timeout_s=0.1)  # malformed messages are skipped and counted (sub.rejected)
             if got is None or got.message is None:
                 continue
             with self._lock:
