@@ -111,11 +111,12 @@ def test_view_drop_out_and_in_never_jumps_the_published_body():
     blend_seq = [m.seq for m in msgs if m.blending]
     single_seq = [m.seq for m in msgs if m.single_view]
     assert any(s < min(single_seq) + 15 for s in blend_seq) and any(s > max(single_seq) - 2 for s in blend_seq)
-    # ... and the stream reached each estimate: the biased one mid-fallback, the truth after.
-    mid = [m for m in msgs if m.single_view and not m.blending and not m.stale]
+    # ... and the stream reached each estimate (0.4 m at 5 cm a tick: 160 ms): the biased one in the
+    # middle of the fallback (replay time 0.8 .. 1.4 s), the truth well after the camera is back.
+    settled = [m for m in msgs if m.people and not m.blending and not m.stale]
+    mid = [m for m in settled if 1.1 <= m.timestamp <= 1.35]
     assert mid and all(np.linalg.norm(m.people[0].transl - truth(m.timestamp) - SINGLE_VIEW_BIAS) < 0.01 for m in mid)
-    after = [m for m in msgs if m.people and not m.single_view and not m.blending and not m.stale
-             and m.seq > max(single_seq)]
+    after = [m for m in settled if m.timestamp >= 1.75]
     assert after and all(np.linalg.norm(m.people[0].transl - truth(m.timestamp)) < 0.01 for m in after)
     assert rt.stats.counters["blending_messages"] >= len(blend_seq)  # counted at the sender (some may be lost)
 
