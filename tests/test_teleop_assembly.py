@@ -9,7 +9,7 @@ import pytest
 from multiview.cli import build_parser
 from multiview.cli.teleop import config_from_args
 from multiview.teleop import registry
-from multiview.teleop.config import AutoRig, SourceConfig, TeleopConfig
+from multiview.teleop.config import AutoRig, PublishConfig, SourceConfig, TeleopConfig
 
 
 def _args(*argv: str):
@@ -19,10 +19,12 @@ def _args(*argv: str):
 def test_cli_options_map_onto_the_typed_config():
     cfg = config_from_args(_args("--source", "replay:cap", "--rig", "auto:5", "--height", "1.8", "--stats-out",
                                  "run/s.json", "--speed", "2", "--estimator", "replay", "--rate", "25",
-                                 "--no-filter", "--tolerance", "0.01", "--record", "x.npz"))
+                                 "--no-filter", "--tolerance", "0.01", "--record", "x.npz", "--runtime", "onnxruntime",
+                                 "--mode", "interpolate", "--lag", "0.08", "--max-step", "0"))
     assert cfg.rig == AutoRig(seconds=5.0, height_m=1.8, output=Path("run/s.rig.toml"))
     assert cfg.source == SourceConfig("replay:cap", speed=2.0)
-    assert cfg.estimator.name == "replay" and cfg.publish.rate_hz == 25.0 and cfg.fusion.engine == "torch"
+    assert cfg.estimator.name == "replay" and cfg.fusion.runtime == "onnxruntime"
+    assert cfg.publish == PublishConfig(None, "mvfuse", 25.0, 0.08, None, mode="interpolate", max_step_m=0.0)
     assert cfg.runtime.filter is None and cfg.runtime.tolerance_s == 0.01 and cfg.record
     assert config_from_args(_args("--source", "synthetic", "--rig", "auto")).rig.output == Path("teleop_stats.rig.toml")
     assert config_from_args(_args("--source", "synthetic", "--rig", "r.toml")).rig == "r.toml"
@@ -42,16 +44,15 @@ def test_unknown_names_say_what_is_registered():
         registry.register_estimator("replay", lambda *a: None)
     with pytest.raises(ValueError, match="without ':'"):
         registry.register_source("a:b", lambda *a: None)
-    cfg = TeleopConfig(SourceConfig("synthetic:0.5"), fusion=FusionConfig(engine="onnx-nope"))
-    with pytest.raises(ValueError, match=r"unknown fusion engine 'onnx-nope' \(registered: torch\)"):
-        build_teleop(cfg)
+    with pytest.raises(ValueError, match="fusion runtime must be 'torch' or 'onnxruntime'"):
+        FusionConfig(runtime="tensorrt")
 
 
 def test_registered_source_and_estimator_are_used_by_name():
     """A kind and an estimator added through the registry reach the runtime (the CLI and the demos
     get them the same way)."""
     from multiview.teleop.assembly import build_teleop
-    from multiview.teleop.config import EstimatorConfig, FusionConfig, PublishConfig
+    from multiview.teleop.config import EstimatorConfig, FusionConfig
     from multiview.teleop.estimator import ReplayEstimator
     from test_teleop_pipeline import fusion_weights
 

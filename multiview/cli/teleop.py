@@ -8,9 +8,10 @@ import logging
 import sys
 from pathlib import Path
 
-from multiview.cli import add_subcommand
+from multiview.cli import add_runtime_argument, add_subcommand
 from multiview.teleop.publisher import (
     DEFAULT_ENDPOINT,
+    MODES,
     PROTOCOLS,
     SONIC_DEFAULT_ENDPOINT,
     SONIC_PROTOCOLS,
@@ -57,8 +58,10 @@ def config_from_args(args: argparse.Namespace):  # noqa: ANN201 - multiview.tele
         rig=rig,
         estimator=EstimatorConfig(args.estimator, args.estimator_delay, args.sam3d_checkpoint, args.sam3d_mhr,
                                   args.device),
-        fusion=FusionConfig(model=args.model, body=args.body, mhr_mapping=args.mhr_mapping, mhr_mesh=args.mhr_mesh),
-        publish=PublishConfig(args.publish, args.protocol, args.rate, args.lag, args.person),
+        fusion=FusionConfig(runtime=args.runtime, model=args.model, body=args.body, mhr_mapping=args.mhr_mapping,
+                            mhr_mesh=args.mhr_mesh),
+        publish=PublishConfig(args.publish, args.protocol, args.rate, args.lag, args.person, mode=args.mode,
+                              horizon_s=args.horizon, max_step_m=args.max_step, max_turn_deg=args.max_turn),
         runtime=RuntimeConfig(tolerance_s=args.tolerance, stale_after_s=args.stale_after, hold_s=args.hold,
                               filter=filt),
         record=args.record is not None,
@@ -90,6 +93,14 @@ def _run(args: argparse.Namespace) -> int:
     for name, v in (("--rate", args.rate), ("--speed", args.speed)):
         if v <= 0:
             raise ValueError(f"{name} must be > 0, got {v}")
+    if args.lag is not None and args.mode != "interpolate":
+        raise ValueError("--lag sets the interpolating mode's lag: add --mode interpolate (the default, predict, "
+                         "sends the newest pose carried forward to the send time)")
+    if not 0 <= args.horizon <= 1:
+        raise ValueError(f"--horizon must be in [0, 1] s, got {args.horizon}")
+    for name, v in (("--max-step", args.max_step), ("--max-turn", args.max_turn)):
+        if v < 0:
+            raise ValueError(f"{name} must be >= 0 (0: no bound), got {v}")
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration must be > 0, got {args.duration}")
     logging.basicConfig(level=logging.WARNING, format="mvfuse teleop: %(message)s")
@@ -171,9 +182,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "tracked")
     p.add_argument("--person", type=int, default=None, help="sonic-v2/v3: the person id to send (default: lowest id)")
     p.add_argument("--rate", type=float, default=50.0, help="publish rate in Hz, independent of the cameras (default 50)")
+    p.add_argument("--mode", choices=MODES, default="predict",
+                   help="predict (default): the newest fused pose carried forward to the send time at constant "
+                        "velocity (at most --horizon), and, for the mvfuse protocol, a fresh fused frame sent at once; "
+                        "interpolate: the pose --lag in the past, between two fused frames (smoother, older). "
+                        "docs/stream_schema.md compares them. E.g. mvfuse teleop --source synthetic:20 --mode interpolate")
+    p.add_argument("--horizon", type=float, default=0.1, metavar="SECONDS",
+                   help="predict mode: the longest prediction past the newest fused frame; later ticks hold that "
+                        "prediction (default 0.1; e.g. --horizon 0.06 for a fast estimator)")
     p.add_argument("--lag", type=_lag, default=None, metavar="SECONDS|auto",
-                   help="how far the stream trails capture, to interpolate between fused frames; default auto: "
-                        "the recent pipeline delay (90th percentile) plus one frame period, adapted slowly")
+                   help="interpolate mode: how far the stream trails capture, to interpolate between fused frames; "
+                        "default auto: the recent pipeline delay (90th percentile) plus one frame period, adapted slowly")
     p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C or the replay ends)")
     p.add_argument("--stats", action="store_true", help="print per-stage latency and counters every second")
     p.add_argument("--stats-out", default=None,
@@ -185,12 +204,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--tolerance", type=float, default=0.012, help="max timestamp difference within a frame set, s")
     g.add_argument("--stale-after", type=float, default=0.15, help="mark held poses stale after this many s")
     g.add_argument("--hold", type=float, default=0.5, help="report no person after this many s without a fused frame")
+    g.add_argument("--max-step", type=float, default=0.05, metavar="METRES",
+                   help="the most the published root or any joint moves per tick (default 0.05: 2.5 m/s at 50 Hz); a "
+                        "farther new estimate (a view dropping in or out, a single-view fallback) is blended toward "
+                        "and flagged 'blending'; 0: no bound. E.g. mvfuse teleop --source synthetic:20 --max-step 0.03")
+    g.add_argument("--max-turn", type=float, default=10.0, metavar="DEGREES",
+                   help="the most the published root orientation turns per tick (default 10; e.g. --max-turn 20 for "
+                        "fast spins); 0: no bound")
     g = p.add_argument_group("live filter (One Euro)")
     g.add_argument("--no-filter", action="store_true", help="stream the fused poses unfiltered")
     g.add_argument("--filter-min-cutoff", type=float, default=2.0, help="Hz at rest (default 2)")
     g.add_argument("--filter-beta", type=float, default=4.0, help="cutoff increase per m/s (default 4)")
     g = p.add_argument_group("fusion model")
     g.add_argument("--model", default="default", help="fusion weights (default: shipped weights for the stand-in body)")
+    add_runtime_argument(g)
     g.add_argument("--body", default=None, help="body model file the weights were trained for (default: stand-in)")
     g.add_argument("--mhr-mapping", default=None,
                    help="MHR -> body map for a body other than the stand-in (mhr2smpl_mapping.npz for SMPL; default: "

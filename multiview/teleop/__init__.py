@@ -1,7 +1,7 @@
 """Live two-camera teleop: capture -> sync -> estimate -> fuse -> filter -> fixed-rate ZMQ stream.
 
-Assembled from a typed :class:`TeleopConfig` by :func:`build_teleop`; sources, estimators and fusion
-engines by name (:func:`register_source`, :func:`register_estimator`, :func:`register_engine`).
+Assembled from a typed :class:`TeleopConfig` by :func:`build_teleop`; sources and estimators by
+name (:func:`register_source`, :func:`register_estimator`); the fusion on torch or ONNX Runtime.
 
 See docs/stream_schema.md for the message format and ``mvfuse teleop --help``.
 """
@@ -25,8 +25,7 @@ _EXPORTS: dict[str, str] = {
     "build_teleop": "multiview.teleop.assembly",
     "LiveCalibration": "multiview.teleop.autorig",
     "FusionEngine": "multiview.teleop.fuse",
-    "TorchEngine": "multiview.teleop.fuse",
-    "register_engine": "multiview.teleop.registry",
+    "PipelineEngine": "multiview.teleop.fuse",
     "register_estimator": "multiview.teleop.registry",
     "register_source": "multiview.teleop.registry",
     "Estimator": "multiview.teleop.estimator",
@@ -73,8 +72,7 @@ if TYPE_CHECKING:
     from multiview.teleop.assembly import build_teleop as build_teleop
     from multiview.teleop.autorig import LiveCalibration as LiveCalibration
     from multiview.teleop.fuse import FusionEngine as FusionEngine
-    from multiview.teleop.fuse import TorchEngine as TorchEngine
-    from multiview.teleop.registry import register_engine as register_engine
+    from multiview.teleop.fuse import PipelineEngine as PipelineEngine
     from multiview.teleop.registry import register_estimator as register_estimator
     from multiview.teleop.registry import register_source as register_source
     from multiview.teleop.estimator import Estimator as Estimator

@@ -1,8 +1,8 @@
 """Assemble the teleop runtime from a :class:`~multiview.teleop.config.TeleopConfig`.
 
-``mvfuse teleop`` and ``demos/teleop_two_cameras.py`` both call :func:`build_teleop`: sources,
-estimator and fusion engine come from :mod:`multiview.teleop.registry` by name, then the fusion
-step (a fixed rig, or :class:`~multiview.teleop.autorig.LiveCalibration` for ``--rig auto``), the
+``mvfuse teleop`` and ``demos/teleop_two_cameras.py`` both call :func:`build_teleop`: sources and
+estimator come from :mod:`multiview.teleop.registry` by name, then the fusion engine
+(:class:`~multiview.teleop.fuse.PipelineEngine` on ``FusionConfig.runtime``), the fusion step (a fixed rig, or :class:`~multiview.teleop.autorig.LiveCalibration` for ``--rig auto``), the
 publisher, the optional recorder and the :class:`~multiview.teleop.runtime.TeleopRuntime`.
 
 Example:
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from multiview.teleop.config import AutoRig, TeleopConfig
-from multiview.teleop.registry import ENGINES, ESTIMATORS, SOURCES, lookup
+from multiview.teleop.registry import ESTIMATORS, SOURCES, lookup
 
 if TYPE_CHECKING:
     from calib import Rig
@@ -64,13 +64,16 @@ def build_teleop(config: TeleopConfig,
     Raises:
         ValueError: a part of the configuration that cannot work, naming the option and value.
     """
+    import math
+
     from calib import load_rig
+    from multiview.teleop.fuse import PipelineEngine
+    from multiview.teleop.motion import StepLimit
     from multiview.teleop.publisher import PoseBuffer, StreamPublisher, default_endpoint
     from multiview.teleop.runtime import TeleopRuntime
 
     kind, _, args = config.source.spec.partition(":")
     open_sources = lookup(SOURCES, "source kind (--source KIND:ARGS)", kind)
-    load_engine = lookup(ENGINES, "fusion engine", config.fusion.engine)
     if config.estimator.name == "synthetic" and kind != "synthetic":
         raise ValueError("--estimator synthetic gives the simulator's predictions of a simulated scene: "
                          "use it with --source synthetic[:SECONDS]")
@@ -86,12 +89,14 @@ def build_teleop(config: TeleopConfig,
     K = {n: (intrinsics[n].K if intrinsics is not None and n in intrinsics.names else None) for n in names}
     estimator_name = config.estimator.name or src.default_estimator
     estimator = lookup(ESTIMATORS, "estimator", estimator_name)(config.estimator, src, K)
-    engine = load_engine(config.fusion, src.topology)
+    engine = PipelineEngine.load(config.fusion, src.topology)
 
     p = config.publish
+    step_limit = StepLimit(p.max_step_m, math.radians(p.max_turn_deg)) if p.max_step_m or p.max_turn_deg else None
     pub = StreamPublisher(PoseBuffer(config.runtime.stale_after_s, config.runtime.hold_s),
                           p.endpoint or default_endpoint(p.protocol), rate_hz=p.rate_hz, lag_s=p.lag_s,
-                          protocol=p.protocol, camera_names=tuple(names), person=p.person)
+                          protocol=p.protocol, camera_names=tuple(names), person=p.person,
+                          step_limit=step_limit, mode=p.mode, horizon_s=p.horizon_s)
     recorder = None
     if config.record:
         from multiview.teleop.recorder import SessionRecorder
@@ -122,7 +127,8 @@ def build_teleop(config: TeleopConfig,
         live.on_switch = switched
     rig_text = (f"rig from the person over the first {auto.seconds:g} s" if auto is not None else "rig "
                 + str(config.rig if config.rig is not None else "of the capture"))
+    how = (f"predicting up to {p.horizon_s * 1e3:.0f} ms ahead{', sending fresh frames at once' if pub.send_on_fresh else ''}"
+           if p.mode == "predict" else f"interpolating, lag {'auto' if p.lag_s is None else f'{p.lag_s * 1e3:.0f} ms'}")
     desc = (f"{len(names)} cameras {names} from {config.source.spec}, {rig_text}, estimator {estimator_name}, "
-            f"{p.protocol} at {p.rate_hz:g} Hz on {pub.endpoint} "
-            f"(lag {'auto' if p.lag_s is None else f'{p.lag_s * 1e3:.0f} ms'})")
+            f"{p.protocol} at {p.rate_hz:g} Hz on {pub.endpoint} ({how})")
     return TeleopSetup(runtime, rig, desc, src.workdir, recorder, live)

@@ -1,7 +1,7 @@
 """The teleop runtime's configuration as typed dataclasses (what ``mvfuse teleop`` options fill in).
 
 :func:`multiview.teleop.assembly.build_teleop` turns a :class:`TeleopConfig` into a running
-:class:`~multiview.teleop.runtime.TeleopRuntime`; sources, estimators and fusion engines are
+:class:`~multiview.teleop.runtime.TeleopRuntime`; sources and estimators are
 looked up by name in :mod:`multiview.teleop.registry`. Nothing here imports torch or the fusion
 model, so the CLI's parsers stay fast.
 
@@ -74,19 +74,23 @@ class FusionConfig:
     """The per-frame fusion.
 
     Attributes:
-        engine: a name in :data:`multiview.teleop.registry.ENGINES` (``torch``: the
-            :class:`~multiview.pipeline.FusionPipeline` in eager torch).
+        runtime: the fusion network's engine, ``"torch"`` (eager) or ``"onnxruntime"`` (the exported
+            ONNX graph, ``fusion_model.onnx_graph.with_runtime``; ``pip install 'mvfuse[onnx]'``).
         model: fusion weights (``"default"``: the shipped weights for the stand-in body).
         body: body model file the weights were trained for (``None``: the stand-in).
         mhr_mapping, mhr_mesh: MHR -> body bridge assets for MHR predictions (``None``: from
             ``$MVFUSE_MHR_ASSETS``, else the shipped MHR -> stand-in map).
     """
 
-    engine: str = "torch"
+    runtime: str = "torch"
     model: str = "default"
     body: str | None = None
     mhr_mapping: str | None = None
     mhr_mesh: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.runtime not in ("torch", "onnxruntime"):
+            raise ValueError(f"fusion runtime must be 'torch' or 'onnxruntime', got {self.runtime!r}")
 
 
 @dataclass(frozen=True)
@@ -97,8 +101,12 @@ class PublishConfig:
         endpoint: ZMQ endpoint to bind (``None``: the protocol's default).
         protocol: ``mvfuse``, ``sonic-v3`` or ``sonic-v2``.
         rate_hz: publish rate, Hz.
-        lag_s: how far the stream trails capture, seconds (``None``: automatic).
+        lag_s: interpolate mode: how far the stream trails capture, seconds (``None``: automatic).
         person: SONIC protocols: the person id to send (``None``: lowest id).
+        mode: ``"predict"`` (the newest fused pose carried forward to the send time) or ``"interpolate"``.
+        horizon_s: predict mode: the longest prediction past the newest fused frame, seconds.
+        max_step_m, max_turn_deg: the most the published root or a joint moves (metres) and the root
+            turns (degrees) per tick; a farther estimate is blended toward and flagged; 0: no bound.
     """
 
     endpoint: str | None = None
@@ -106,6 +114,10 @@ class PublishConfig:
     rate_hz: float = 50.0
     lag_s: float | None = None
     person: int | None = None
+    mode: str = "predict"
+    horizon_s: float = 0.1
+    max_step_m: float = 0.05
+    max_turn_deg: float = 10.0
 
     def __post_init__(self) -> None:
         if self.rate_hz <= 0:

@@ -96,21 +96,23 @@ class FusionEngine(Protocol):
 
 
 @dataclass(frozen=True)
-class TorchEngine:
-    """The :class:`~multiview.pipeline.FusionPipeline` in eager torch (engine ``"torch"``)."""
+class PipelineEngine:
+    """The :class:`~multiview.pipeline.FusionPipeline`, its network on torch or ONNX Runtime."""
 
     fusion: "FusionModel"
     bridge: "TopologyBridge"
 
     @classmethod
-    def load(cls, config: "FusionConfig", topology: str) -> "TorchEngine":
-        """Weights and body model from ``config``; the bridge for ``topology`` (``"body"``: identity;
+    def load(cls, config: "FusionConfig", topology: str) -> "PipelineEngine":
+        """Weights and body model from ``config`` (on ``config.runtime``, one thread: the live
+        path fuses one frame at a time); the bridge for ``topology`` (``"body"``: identity;
         ``"mhr"``: the given MHR map, else ``$MVFUSE_MHR_ASSETS`` for a non-stand-in body, else the
         shipped MHR -> stand-in map; a clear error says what to pass when none fits)."""
         from fusion_model.checkpoint import load_fusion_model
+        from fusion_model.onnx_graph import with_runtime
         from multiview.bridge import TopologyBridge, mhr_bridge_for
 
-        fusion = load_fusion_model(config.model, config.body)
+        fusion = with_runtime(load_fusion_model(config.model, config.body), config.runtime, threads=1)
         if topology == "body":
             bridge = TopologyBridge.identity(fusion.body.num_vertices)
         else:

@@ -1,12 +1,13 @@
-"""Sources, estimators and fusion engines of the teleop runtime, by name.
+"""Sources and estimators of the teleop runtime, by name.
 
 :func:`~multiview.teleop.assembly.build_teleop` looks each part of a
 :class:`~multiview.teleop.config.TeleopConfig` up here, so a new camera kind, estimator (e.g.
-Fast SAM 3D Body) or fusion engine plugs in with one call and the CLI and the demos get it too:
+Fast SAM 3D Body) plugs in with one call and the CLI and the demos get it too:
 
 * :data:`SOURCES`: ``KIND`` of ``--source KIND:ARGS`` -> :data:`SourceFactory`;
-* :data:`ESTIMATORS`: ``--estimator NAME`` -> :data:`EstimatorFactory`;
-* :data:`ENGINES`: the fusion engine's name -> :data:`EngineFactory`.
+* :data:`ESTIMATORS`: ``--estimator NAME`` -> :data:`EstimatorFactory`.
+
+The fusion's engine is ``FusionConfig.runtime`` (torch or ONNX Runtime).
 
 Example:
     >>> from multiview.teleop.registry import ESTIMATORS, register_estimator
@@ -25,13 +26,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from multiview.teleop.config import EstimatorConfig, FusionConfig, SourceConfig
+from multiview.teleop.config import EstimatorConfig, SourceConfig
 
 if TYPE_CHECKING:
     from calib import Rig
     from multiview.capture import Capture
     from multiview.teleop.estimator import Estimator
-    from multiview.teleop.fuse import FusionEngine
     from multiview.teleop.sources import FrameSource
 
 
@@ -64,10 +64,6 @@ then names its cameras)."""
 EstimatorFactory = Callable[[EstimatorConfig, SourceSet, "Mapping[str, np.ndarray | None]"], "Estimator"]
 """``factory(config, sources, intrinsics) -> Estimator``; ``intrinsics``: per camera its ``K``
 ``[3, 3]`` (pixels), ``None`` where it is not known yet (the rig is calibrated live)."""
-
-EngineFactory = Callable[[FusionConfig, str], "FusionEngine"]
-"""``factory(config, topology) -> FusionEngine`` (loads the weights and the topology bridge once)."""
-
 
 def _replay(args: str, cfg: SourceConfig, names: Sequence[str] | None) -> SourceSet:
     from multiview.capture import read_capture
@@ -125,12 +121,6 @@ def _sam3d_estimator(cfg: EstimatorConfig, src: SourceSet, intrinsics: Mapping[s
     return Sam3dBodyEstimator.from_package(cfg.sam3d_checkpoint, cfg.sam3d_mhr, intrinsics, device=cfg.device)
 
 
-def _torch_engine(cfg: FusionConfig, topology: str) -> FusionEngine:
-    from multiview.teleop.fuse import TorchEngine
-
-    return TorchEngine.load(cfg, topology)
-
-
 SOURCES: dict[str, SourceFactory] = {
     "replay": _replay,
     "synthetic": _synthetic,
@@ -144,7 +134,6 @@ ESTIMATORS: dict[str, EstimatorFactory] = {
     # The simulator's SAM 3D Body-like predictions, recorded with the simulated capture.
     "synthetic": _replay_estimator,
 }
-ENGINES: dict[str, EngineFactory] = {"torch": _torch_engine}
 
 
 def _register(table: dict, what: str, name: str, factory: Callable, replace: bool) -> None:
@@ -163,11 +152,6 @@ def register_source(kind: str, factory: SourceFactory, *, replace: bool = False)
 def register_estimator(name: str, factory: EstimatorFactory, *, replace: bool = False) -> None:
     """Make ``--estimator NAME`` build ``factory(config, sources, intrinsics)``."""
     _register(ESTIMATORS, "estimator", name, factory, replace)
-
-
-def register_engine(name: str, factory: EngineFactory, *, replace: bool = False) -> None:
-    """Make ``FusionConfig(engine=NAME)`` load ``factory(config, topology)``."""
-    _register(ENGINES, "fusion engine", name, factory, replace)
 
 
 def lookup(table: Mapping[str, Callable], what: str, name: str) -> Callable:
