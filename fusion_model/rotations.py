@@ -24,7 +24,7 @@ __all__ = [
     "matrix_to_rot6d", "rot6d_to_matrix", "axis_angle_to_matrix", "matrix_to_axis_angle",
     "quat_wxyz_to_matrix", "matrix_to_quat_wxyz", "axis_angle_to_quat_wxyz",
     "quat_wxyz_to_axis_angle", "quat_wxyz_to_xyzw", "quat_xyzw_to_wxyz", "geodesic_angle",
-    "nearest_rotation",
+    "nearest_rotation", "rotation_exp",
 ]
 
 
@@ -87,26 +87,26 @@ def _svd_nearest_rotation(M: torch.Tensor) -> torch.Tensor:
     return U @ Vh
 
 
-def nearest_rotation(M: torch.Tensor, iterations: int = 6) -> torch.Tensor:
+def nearest_rotation(M: torch.Tensor, iterations: int = 5) -> torch.Tensor:
     """``(*, 3, 3)`` matrices -> the nearest rotations (Frobenius norm; ``roma.special_procrustes``).
 
-    Newton's iteration for the polar factor, ``X <- (X + X^-T) / 2`` from ``M / det(M)^(1/3)``
-    (Higham 1986), with the inverse transpose in closed form (cofactors: cross products of the
-    columns): quadratic convergence, so 6 steps reach float precision for matrices up to a
-    condition number of about 10 (a noisy view's worst part fits reach 6; 4 steps stopped short
-    there and sent whole batches to the SVD), and about 40 elementwise ops replace a batched SVD
-    (5x faster for 256 x 22 matrices). Matrices that are not near a rotation (``det <= 0``: a
-    reflection, a degenerate or zero matrix; or not converged, badly conditioned) take the SVD
-    with the sign fix instead; in an export (no SVD operator in ONNX) they take the
-    Gram-Schmidt rotation of their first two columns, a rotation but not the nearest one.
+    Newton's iteration for the polar factor with determinant scaling (Higham 1986; Byers & Xu
+    2008), ``X <- (g X + (g X)^-T) / 2``, ``g = det(X)^(-1/3)``, the inverse transpose in closed
+    form (cofactors over the determinant, which also gives ``g``): 5 steps reach float precision
+    up to a condition number of about 100 (measured; the unscaled iteration needed 6 for 10, and
+    a noisy view's worst part fits reach 6), in about 100 elementwise ops instead of a batched
+    SVD (5x slower for 256 x 22 matrices, and absent from ONNX). Matrices that are not near a
+    rotation (``det <= 0``: a reflection, a degenerate or zero matrix; or not converged) take the
+    SVD with the sign fix instead; in an export they take the Gram-Schmidt rotation of their
+    first two columns, a rotation but not the nearest one.
     """
-    cof, det = cofactors_3x3(M)
-    ok = det > 1e-12 * M.pow(2).sum((-1, -2)).pow(1.5).clamp_min(1e-30)
-    scale = det.clamp_min(1e-30).pow(1.0 / 3.0)[..., None, None]
-    X = M / scale
+    X = M
     for i in range(iterations):
-        cof, det = (cof / scale.pow(2), det / scale[..., 0, 0].pow(3)) if i == 0 else cofactors_3x3(X)
-        X = 0.5 * (X + cof / det[..., None, None])
+        cof, det = cofactors_3x3(X)
+        if i == 0:
+            ok = det > 1e-12 * M.pow(2).sum((-1, -2)).pow(1.5).clamp_min(1e-30)
+        g = det.clamp_min(1e-30).pow(-1.0 / 3.0)[..., None, None]
+        X = 0.5 * (g * X + cof / (g * det[..., None, None]))
     eye = torch.eye(3, dtype=M.dtype, device=M.device)
     ok = ok & ((X.transpose(-1, -2) @ X - eye).abs().amax((-1, -2)) < 1e-4)
     if exporting():
@@ -114,6 +114,25 @@ def nearest_rotation(M: torch.Tensor, iterations: int = 6) -> torch.Tensor:
     if not bool(ok.all()):
         X = torch.where(ok[..., None, None], X, _svd_nearest_rotation(M))
     return X
+
+
+# The skew matrix [w]_x, row-major, as indices into the 7-vector [0, w, -w].
+_HAT = torch.tensor([0, 6, 2, 3, 0, 4, 5, 1, 0])
+
+
+def rotation_exp(rotvec: torch.Tensor) -> torch.Tensor:
+    """``(*, 3)`` rotation vectors -> ``(*, 3, 3)`` (Rodrigues: ``I + sin(a)/a K + (1 - cos a)/a^2 K^2``,
+    ``K = [w]_x``); equal to :func:`axis_angle_to_matrix` to float rounding, in 22 tensor ops
+    instead of roma's 58, which at one frame per call is what the view fusion's time is."""
+    angle = rotvec.norm(dim=-1, keepdim=True)[..., None]                          # (*, 1, 1)
+    hat = torch.cat([torch.zeros_like(rotvec[..., :1]), rotvec, -rotvec], dim=-1)
+    K = hat[..., _HAT.to(rotvec.device)].unflatten(-1, (3, 3))
+    small = angle < 1e-4
+    a2 = angle.clamp_min(1e-4).pow(2)
+    sinc = torch.where(small, 1.0 - a2 / 6.0, torch.sin(angle) / angle.clamp_min(1e-4))
+    cosc = torch.where(small, 0.5 - a2 / 24.0, (1.0 - torch.cos(angle)) / a2)
+    eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device)
+    return eye + sinc * K + cosc * (K @ K)
 
 
 def geodesic_angle(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:

@@ -34,7 +34,7 @@ import roma
 import torch
 
 from fusion_model.linalg import solve_3x3
-from fusion_model.rotations import nearest_rotation
+from fusion_model.rotations import nearest_rotation, rotation_exp
 from fusion_model.surface_fit import local_from_part_rotations, part_rotations_from_local
 from fusion_model.synth.errors import DEFAULT_ERRORS, ErrorModel, depth_ambiguous_axes, view_difficulty
 
@@ -57,7 +57,7 @@ def _info_weighted_step(R_views: torch.Tensor, R_ref: torch.Tensor, info: torch.
     eps = torch.nan_to_num(eps) * (info.abs().sum((-1, -2)) > 0)[..., None]     # masked views: anything
     num = (info @ eps[..., None]).sum(1)[..., 0]
     step = solve_3x3(info.sum(1), num)
-    return roma.rotvec_to_rotmat(step) @ R_ref
+    return rotation_exp(step) @ R_ref
 
 
 def fuse_fits(fits, mask: torch.Tensor, joints: JointsFn, errors: ErrorModel = DEFAULT_ERRORS,
@@ -82,7 +82,8 @@ def fuse_fits(fits, mask: torch.Tensor, joints: JointsFn, errors: ErrorModel = D
     m = mask[..., None].to(fits.betas.dtype)
     betas = (fits.betas.masked_fill(~mask[..., None], 0.0)).sum(1) / m.sum(1)
     single = mask.sum(1) == 1
-    go, bp = _masked_mean_rotation(go_v, mask), _masked_mean_rotation(bp_v, mask)
+    mean = _masked_mean_rotation(local, mask)                                  # all 22 in one call
+    go, bp = mean[:, 0], mean[:, 1:]
     dt, dev = go.dtype, go.device
     eye = torch.eye(3, dtype=dt, device=dev)
     iso = (np.deg2rad(errors.pose_deg) / np.sqrt(3)) ** 2

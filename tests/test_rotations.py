@@ -72,3 +72,16 @@ def test_geodesic_angle_matches_scipy(rs: Rotation) -> None:
     other = Rotation.random(200, random_state=1)
     ang = rot.geodesic_angle(torch.tensor(rs.as_matrix()), torch.tensor(other.as_matrix()))
     np.testing.assert_allclose(ang.numpy(), (rs.inv() * other).magnitude(), atol=1e-7)
+
+
+def test_rotation_exp_matches_roma_and_the_small_angle_limit():
+    import roma
+
+    from fusion_model.rotations import rotation_exp
+
+    g = torch.Generator().manual_seed(3)
+    w = torch.randn(4000, 3, generator=g, dtype=torch.float64)
+    w = w / w.norm(dim=-1, keepdim=True) * torch.rand(4000, 1, generator=g, dtype=torch.float64) * 3.1
+    w[:20] *= 1e-7                                    # below the series threshold
+    assert torch.allclose(rotation_exp(w), roma.rotvec_to_rotmat(w), atol=1e-12)
+    assert torch.allclose(rotation_exp(w.float()), roma.rotvec_to_rotmat(w.float()), atol=1e-6)
