@@ -24,6 +24,16 @@ from fusion_model.surface_fit import SurfaceFit, local_from_part_rotations
 from fusion_model.synth.posing import subsample_regressor
 
 
+def finite_views(points: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """``[B, V, P, 3]`` surfaces with the masked views zeroed (a missing camera's slot may hold
+    anything, NaN included); ``ValueError`` if an available view holds NaN or inf."""
+    if mask is not None:
+        check_shape(mask, list(points.shape[:2]), "mask")
+        points = points.masked_fill(~mask.bool()[..., None, None], 0.0)
+    check_finite(points, "points_cam")
+    return points
+
+
 class FusionModel(nn.Module):
     """A trained fusion network bound to its body model and vertex subsample.
 
@@ -280,7 +290,7 @@ class FusionModel(nn.Module):
             points_cam = points_cam[None]
             mask = None if mask is None else mask.reshape(1, -1)
         check_shape(points_cam, ["B", "V", "P", 3], "points_cam")
-        check_finite(points_cam, "points_cam")
+        points_cam = finite_views(points_cam, mask)
         return self._fuse(points_cam, cam_R, cam_t, mask, in_camera=True, refine=refine,
                           return_vertices=return_vertices)
 
@@ -290,4 +300,4 @@ class FusionModel(nn.Module):
         return self.fuse(points_cam, cam_R, cam_t, mask)
 
 
-__all__ = ["FusionModel"]
+__all__ = ["FusionModel", "finite_views"]

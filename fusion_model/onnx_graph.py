@@ -36,7 +36,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from fusion_model._checks import check_finite, check_shape
+from fusion_model._checks import check_shape
+from fusion_model.fusion import finite_views
 from fusion_model.fused_body import FusedBody
 
 OPSET = 17
@@ -186,7 +187,7 @@ class OnnxFusion:
             points_cam = points_cam[None]
             mask = None if mask is None else mask.reshape(1, -1)
         check_shape(points_cam, ["B", "V", "P", 3], "points_cam")
-        check_finite(points_cam, "points_cam")
+        points_cam = finite_views(points_cam, mask)
         B, V = points_cam.shape[:2]
         pts = self.model.subsample(points_cam.to(torch.float32))
         R = torch.as_tensor(cam_R, dtype=torch.float32).expand(B, V, 3, 3)
@@ -211,8 +212,6 @@ class OnnxFusion:
         B, V = points_world.shape[:2]
         R = torch.as_tensor(cam_R, dtype=points_world.dtype).expand(B, V, 3, 3)
         t = torch.as_tensor(cam_t, dtype=points_world.dtype).expand(B, V, 3)
-        if mask is not None:
-            points_world = points_world.masked_fill(~mask.bool()[..., None, None], 0.0)
         cam = torch.matmul(points_world, R.transpose(-1, -2)) + t[:, :, None]
         return self.fuse(cam, R, t, mask, refine=refine, return_vertices=return_vertices)
 

@@ -60,7 +60,7 @@ def test_graph_matches_torch_on_procedural_motion(model, engine, views, frames):
     if views > 1:
         mask[::4, 0] = False
         mask[2::4, -1] = False
-    b.points[~mask] = 1e3                     # a masked view may hold anything finite
+    b.points[~mask] = float("nan")            # a masked view may hold anything
     _assert_parity(model, engine, b, mask)
 
 
