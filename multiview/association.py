@@ -236,3 +236,72 @@ class Tracker:
             across = np.linalg.norm(diff[:, single] - along[..., None] * d[None], axis=-1)
             dist[:, single] = np.hypot(across, ALONG_RAY_WEIGHT * along)
         return dist
+
+
+@dataclass(frozen=True)
+class Fragments:
+    """What :func:`resolve_fragments` did with the tracks shorter than the minimum.
+
+    Attributes:
+        merged: fragment id -> id of the longer track it continues.
+        dropped: fragment ids dropped as spurious (each overlaps, in time, every track near it).
+    """
+
+    merged: dict[int, int]
+    dropped: tuple[int, ...]
+
+
+def resolve_fragments(ids: np.ndarray, frames: np.ndarray, roots: np.ndarray, ray_origins: np.ndarray, *,
+                      min_frames: int, max_distance: float, max_gap_frames: int) -> tuple[np.ndarray, Fragments]:
+    """Merge each track shorter than ``min_frames`` into the longer track it continues, or drop it.
+
+    A fragment continues a longer track when they share no frame, the fragment lies within
+    ``max_gap_frames`` of that track's frames, and in each of its frames its root is within
+    ``max_distance`` of the track's root interpolated (held at the ends) to that frame, measured as
+    :class:`Tracker` does (a single-view root mostly across its ray). The nearest such track wins.
+    Fragments that continue no track are spurious: a duplicate of a person (a detection that
+    association failed to link across views) or a ghost; their rows are marked ``-1``.
+
+    Args:
+        ids: ``[N]`` track id per row. frames: ``[N]`` timeline frame per row.
+        roots: ``[N, 3]`` root positions, world frame, metres.
+        ray_origins: ``[N, 3]`` camera centre for single-view rows, NaN for multi-view ones.
+        min_frames: tracks with fewer rows are fragments.
+        max_distance: metres.
+        max_gap_frames: frames a fragment may lie beyond the track's first or last frame.
+
+    Returns:
+        the new ids (``-1``: dropped) and what was done, as :class:`Fragments`.
+    """
+    ids = np.asarray(ids, dtype=np.int64)
+    frames = np.asarray(frames, dtype=np.int64)
+    uniq, counts = np.unique(ids, return_counts=True)
+    long_tracks = {}
+    for t in uniq[counts >= min_frames]:
+        sel = ids == t
+        order = np.argsort(frames[sel], kind="stable")
+        long_tracks[int(t)] = (frames[sel][order], np.asarray(roots, np.float64)[sel][order])
+    out = ids.copy()
+    merged: dict[int, int] = {}
+    dropped: list[int] = []
+    for f in uniq[counts < min_frames]:
+        sel = ids == f
+        ff, pos, org = frames[sel], np.asarray(roots, np.float64)[sel], np.asarray(ray_origins, np.float64)[sel]
+        best: tuple[float, int] | None = None
+        for t, (tf, tp) in long_tracks.items():
+            if np.isin(ff, tf).any():
+                continue
+            gap = np.maximum(tf[0] - ff, ff - tf[-1])
+            if gap.max() > max_gap_frames:
+                continue
+            pred = np.stack([np.interp(ff, tf, tp[:, k]) for k in range(3)], axis=1)
+            cost = float(np.diagonal(Tracker._distance(pred, pos, org)).max())
+            if cost <= max_distance and (best is None or cost < best[0]):
+                best = (cost, t)
+        if best is None:
+            out[sel] = -1
+            dropped.append(int(f))
+        else:
+            out[sel] = best[1]
+            merged[int(f)] = best[1]
+    return out, Fragments(merged, tuple(dropped))

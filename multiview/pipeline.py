@@ -410,14 +410,20 @@ class FusionPipeline:
         seen by one camera is compared mostly across that camera's ray (its root's depth is
         monocular): ``rig`` gives the camera centres.
         """
-        centers = rig.centers
+        origins = FusionPipeline.ray_origins(rows, rig)
         order = np.argsort(rows.frame, kind="stable")
         frames = rows.frame[order]
         starts = np.flatnonzero(np.r_[True, frames[1:] != frames[:-1]]) if len(frames) else np.zeros(0, np.int64)
         for a, b in zip(starts, np.r_[starts[1:], len(frames)]):
             idx = order[a:b]
-            seen = rows.detections[idx] >= 0
-            origins = np.full((len(idx), 3), np.nan)
-            single = seen.sum(axis=1) == 1
-            origins[single] = centers[np.argmax(seen[single], axis=1)]
-            rows.person_id[idx] = tracker.update(rows.joints[idx, 0], float(timestamps[frames[a]]), origins)
+            rows.person_id[idx] = tracker.update(rows.joints[idx, 0], float(timestamps[frames[a]]), origins[idx])
+
+    @staticmethod
+    def ray_origins(rows: FusedRows, rig: Rig) -> np.ndarray:
+        """``[N, 3]`` per row: the centre of the one camera that saw it (world, metres), NaN when
+        several did (a single-view root lies on that camera's ray at a monocular depth)."""
+        seen = rows.detections >= 0
+        origins = np.full((len(seen), 3), np.nan)
+        single = seen.sum(axis=1) == 1
+        origins[single] = rig.centers[np.argmax(seen[single], axis=1)]
+        return origins

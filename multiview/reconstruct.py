@@ -43,16 +43,31 @@ from calib.rig import Rig
 from fusion_model.body import BodyModel
 from fusion_model.checkpoint import DEFAULT, WEIGHTS_DIR, load_fusion_model
 from fusion_model.fusion import FusionModel
-from multiview.association import DEFAULT_MAX_COST, Rays, Tracker
+from multiview.association import DEFAULT_MAX_COST, Rays, Tracker, resolve_fragments
 from multiview.bridge import TopologyBridge
-from multiview.capture import Capture, CaptureError, read_capture
+from multiview.capture import Capture, CaptureError, cameras_not_in_rig, read_capture
+from multiview.capture.layout import packed_path
 from multiview.pipeline import FrameArrays, FusedRows, FusionPipeline
+from multiview.problem_log import ProblemLog, frame_ranges
 from multiview.result import Result
 from multiview.smoothing import DEFAULT_MAX_GAP, DEFAULT_WINDOW_S, smooth_result
 from multiview.sync import FrameMatch, estimate_offsets, match_frames
 
-WORK_FORMAT = "mvfuse-reconstruct-work"
+WORK_FORMAT = "mvfuse-reconstruct-work-2"  # 2: chunk files name the places of their problems
 SYNC_MODES = ("auto", "timestamps")
+
+
+def result_path(out: str | Path) -> Path:
+    """The file a result written to ``out`` lands in: ``out`` itself when it ends in ``.npz``, else
+    ``out`` + ``.npz`` (what ``numpy.savez`` does; reports give this path, never the one asked)."""
+    out = Path(out)
+    return out if out.name.endswith(".npz") else out.with_name(out.name + ".npz")
+
+
+def default_work_dir(out: str | Path) -> Path:
+    """The chunk folder of a result written to ``out``: ``<result>.work`` beside it."""
+    res = result_path(out)
+    return res.with_name(res.name + ".work")
 
 
 class ReconstructError(ValueError):
@@ -71,7 +86,9 @@ class ReconstructConfig:
         max_cost: association threshold, metres.
         track_distance: metres a person may move between frames and keep its id.
         track_missing_s: seconds an unseen person keeps its id.
-        min_track_frames: tracks with fewer frames are dropped (a ghost detection, not a person).
+        min_track_s: seconds of frames a track needs to be a person (capped at half the timeline, so
+            a short recording keeps its people); shorter fragments are merged into the track they
+            continue or dropped as spurious, and reported (:func:`multiview.association.resolve_fragments`).
         smooth_window_s: smoothing window in seconds (0: no smoothing; gaps are still filled).
         max_gap: longest gap (frames) filled by interpolation.
         batch_size: people per network call.
@@ -85,7 +102,7 @@ class ReconstructConfig:
     max_cost: float = DEFAULT_MAX_COST
     track_distance: float = 0.6
     track_missing_s: float = 1.0
-    min_track_frames: int = 3
+    min_track_s: float = 0.5
     smooth_window_s: float = DEFAULT_WINDOW_S
     max_gap: int = DEFAULT_MAX_GAP
     batch_size: int = 4096
@@ -96,6 +113,8 @@ class ReconstructConfig:
             raise ValueError(f"sync must be one of {SYNC_MODES}, got '{self.sync}'")
         if self.chunk_frames < 1:
             raise ValueError(f"chunk_frames must be >= 1, got {self.chunk_frames}")
+        if not self.min_track_s >= 0:
+            raise ValueError(f"min_track_s must be >= 0 seconds, got {self.min_track_s}")
 
 
 @dataclass
@@ -184,7 +203,7 @@ class Reconstruction:
 
     Args:
         capture_dir: the capture directory.
-        out: the result ``.npz`` to write.
+        out: the result file to write (``.npz`` is appended when it does not end so; :func:`result_path`).
         rig: a rig file overriding the capture's (any format ``calib.io.load_rig`` reads).
         body: body model file (default: the one the weights were trained for, the stand-in).
         model: fusion weights (``"default"``: the shipped weights).
@@ -209,17 +228,18 @@ class Reconstruction:
                          mhr_mapping=None if mhr_mapping is None else str(mhr_mapping),
                          mhr_mesh=None if mhr_mesh is None else str(mhr_mesh), offsets=offsets)
         self.config = config
-        self.out = Path(out)
-        self.work = Path(work_dir) if work_dir is not None else self.out.with_name(self.out.name + ".work")
+        self.out = result_path(out)
+        self.work = Path(work_dir) if work_dir is not None else default_work_dir(self.out)
         self.notes: list[str] = []  # problems whose line carries its own counts
-        self.counts: Counter = Counter()  # problems counted here
+        self.log = ProblemLog()  # problems counted here, with the file and frame of the first few
         self.capture = read_capture(capture_dir, mmap=mmap, load_rig=rig is None, progress=progress)
         self.rig = self._rig(rig)
         self.models = load_models(self.capture, body=body, model=model, mhr_mapping=mhr_mapping, mhr_mesh=mhr_mesh)
         self.pipeline = FusionPipeline(self.rig, self.models.fusion, self.models.bridge,
                                        max_cost=config.max_cost, batch_size=config.batch_size)
         for b in self.capture.bad:
-            self.counts[f"camera '{b.camera}': unusable prediction ({b.key or 'file'}: {b.reason})"] += 1
+            where = self._relative(b.file) + ("" if b.frame is None else f" frame {b.frame}")
+            self.log.add(f"camera '{b.camera}': unusable prediction ({b.key or 'file'}: {b.reason})", 1, [where])
         self.match = self._sync(offsets)
         self.notes.extend(self.match.problems())
         T = self.match.num_frames
@@ -228,6 +248,16 @@ class Reconstruction:
         self._prepare_work()
 
     # ------------------------------------------------------------------ setup
+    def _relative(self, path: str | Path) -> str:
+        """``path`` relative to the capture folder when inside it (shorter problem lines), else as given."""
+        root = self.capture.root
+        if root is not None:
+            try:
+                return str(Path(path).resolve().relative_to(root.resolve()))
+            except ValueError:
+                pass
+        return str(path)
+
     def _rig(self, rig: str | Path | None) -> Rig:
         from calib.io import load_rig
 
@@ -237,6 +267,8 @@ class Reconstruction:
         if full is None:
             raise ReconstructError(f"{where}: the capture names no rig (key 'rig'); pass --rig RIG "
                                    "(calibrated reconstruction needs the cameras' poses)")
+        # One policy for the capture's own rig and --rig: cameras it lacks are left out, and said so.
+        rig_file = str(rig) if rig is not None else str(cap.root / str(cap.meta.rig))
         names = [n for n in cap.camera_names if n in full.names]
         if self.config.cameras is not None:
             unknown = [n for n in self.config.cameras if n not in names]
@@ -244,10 +276,9 @@ class Reconstruction:
                 raise ReconstructError(f"{where}: cameras {unknown} asked for are not in both the capture "
                                        f"{cap.camera_names} and the rig {full.names}")
             names = [n for n in names if n in self.config.cameras]
-        for n in cap.camera_names:
-            if n not in full.names:
-                self.notes.append(f"camera '{n}': not in the rig {full.names}; its {cap.tracks[n].num_frames} "
-                                  "frame(s) left out")
+        for n in cameras_not_in_rig(cap.camera_names, full):
+            self.notes.append(f"camera '{n}': not in the rig {rig_file} (it has {full.names}); its "
+                              f"{cap.tracks[n].num_frames} frame(s) left out")
         if not names:
             raise ReconstructError(f"{where}: none of the capture's cameras {cap.camera_names} is in the rig "
                                    f"{rig or cap.meta.rig} (it has {full.names}); check the camera names")
@@ -328,8 +359,8 @@ class Reconstruction:
             os.replace(tmp, manifest)
 
     def problems(self) -> list[str]:
-        """Every problem met so far, one line each, with counts."""
-        return list(dict.fromkeys(self.notes)) + [f"{k}: {n}" for k, n in sorted(self.counts.items()) if n]
+        """Every problem met so far, one line each, with counts and the file and frame of the first few."""
+        return list(dict.fromkeys(self.notes)) + self.log.lines()
 
     # ----------------------------------------------------------------- chunks
     def chunk_path(self, i: int) -> Path:
@@ -357,22 +388,38 @@ class Reconstruction:
             valid[have] = np.asarray(tr.valid[rows])
         return pts, valid
 
+    def _camera_file(self, camera: str) -> str:
+        """Where a camera's predictions live, relative to the capture (for problem lines)."""
+        if self.capture.meta.layout == "packed" and self.capture.root is not None:
+            return self._relative(packed_path(self.capture.root, camera))
+        return f"cameras/{camera}"
+
     def run_chunk(self, i: int) -> Path:
         """Fuse chunk ``i`` and write its file atomically; returns the path."""
         cs = self.config.chunk_frames
         a, b = i * cs, min((i + 1) * cs, self.match.num_frames)
+        log = ProblemLog()
         pts, valid = [], []
         for c, n in enumerate(self.rig.names):
-            p, v = self._read(n, self.match.index[a:b, c])
+            rows = self.match.index[a:b, c]
+            p, v = self._read(n, rows)
+            # Dropped here rather than by the pipeline so that the line names the file and frame.
+            bad = v & ~np.isfinite(p.reshape(*v.shape, -1)).all(axis=-1)
+            if bad.any():
+                ids = self.capture.tracks[n].frame_ids[rows[bad.any(axis=1)]]
+                log.add(f"camera '{n}': detections with NaN/inf points (dropped)", int(bad.sum()),
+                        [f"{self._camera_file(n)} frame {f}" for f in ids[:3]])
+                v &= ~bad
+                p[bad] = 0.0
             pts.append(p)
             valid.append(v)
         before = Counter(self.pipeline.report.counts)
-        rows = self.pipeline.fuse_batch(FrameArrays(pts, valid))
-        delta = self.pipeline.report.counts - before
+        fused = self.pipeline.fuse_batch(FrameArrays(pts, valid))
+        for what, n in (self.pipeline.report.counts - before).items():
+            log.add(what, n)
         path = self.chunk_path(i)
         tmp = path.with_name(path.stem + ".tmp.npz")
-        np.savez(tmp, start=np.int64(a), problem_keys=np.array(list(delta), dtype=str),
-                 problem_counts=np.array(list(delta.values()), dtype=np.int64), **rows.to_arrays())
+        np.savez(tmp, start=np.int64(a), **log.to_arrays(), **fused.to_arrays())
         os.replace(tmp, path)
         return path
 
@@ -412,8 +459,7 @@ class Reconstruction:
             with np.load(self.chunk_path(i)) as z:
                 parts.append(FusedRows(**{f: z[f] for f in FusedRows.FIELDS}))
                 starts.append(int(z["start"]))
-                for k, v in zip(z["problem_keys"], z["problem_counts"]):
-                    self.counts[str(k)] += int(v)
+                self.log.merge(ProblemLog.from_arrays(z))
         return FusedRows.concat(parts, starts)
 
     def assemble(self, rows: FusedRows) -> Result:
@@ -422,14 +468,8 @@ class Reconstruction:
         ts = self.match.timestamps
         tracker = Tracker(max_distance=cfg.track_distance, max_missing_s=cfg.track_missing_s)
         FusionPipeline.track(rows, ts, tracker, self.rig)
-        ids, counts = np.unique(rows.person_id, return_counts=True)
-        short = ids[counts < cfg.min_track_frames]
-        if short.size:
-            drop = np.isin(rows.person_id, short)
-            self.notes.append(f"{short.size} track(s) shorter than {cfg.min_track_frames} frames dropped as spurious "
-                              f"({int(drop.sum())} person-frame(s))")
-            rows = FusedRows(**{f: getattr(rows, f)[~drop] for f in FusedRows.FIELDS})
-            ids = ids[counts >= cfg.min_track_frames]
+        rows = self._resolve_fragments(rows)
+        ids = np.unique(rows.person_id)
         P, T, C, S = len(ids), self.match.num_frames, len(self.rig), self.models.body.num_betas
         col = np.searchsorted(ids, rows.person_id)
         z = np.zeros
@@ -449,6 +489,36 @@ class Reconstruction:
                 "offsets_s": json.dumps(self.offsets)}
         return Result(ts, tuple(self.rig.names), ids.astype(np.int64), valid, single, go, bp, betas, transl,
                       joints, vw, body.kind, body.fingerprint, float(self.match.fps), meta)
+
+    def min_track_frames(self) -> int:
+        """Rows a track needs to be a person: ``min_track_s`` at the timeline rate, at most half the timeline."""
+        n = int(np.ceil(self.config.min_track_s * self.match.fps - 1e-9))
+        return max(1, min(n, self.match.num_frames // 2))
+
+    def _resolve_fragments(self, rows: FusedRows) -> FusedRows:
+        """Merge tracks shorter than :meth:`min_track_frames` into the track they continue, or drop them."""
+        cfg, fps = self.config, float(self.match.fps)
+        need = self.min_track_frames()
+        ids, frag = resolve_fragments(rows.person_id, rows.frame, rows.joints[:, 0],
+                                      FusionPipeline.ray_origins(rows, self.rig), min_frames=need,
+                                      max_distance=cfg.track_distance,
+                                      max_gap_frames=int(round(cfg.track_missing_s * fps)))
+        short = f"shorter than {need} frame(s) ({need / fps:.2f} s, --min-track)"
+        if frag.merged:
+            n = int(np.isin(rows.person_id, list(frag.merged)).sum())
+            pairs = ", ".join(f"{a}->{b}" for a, b in list(frag.merged.items())[:5])
+            self.notes.append(f"{len(frag.merged)} track(s) {short} merged into the track they continue "
+                              f"({n} person-frame(s); ids {pairs}{', ...' if len(frag.merged) > 5 else ''})")
+        if frag.dropped:
+            drop = ids < 0
+            where = frame_ranges(rows.frame[drop])
+            self.notes.append(f"{len(frag.dropped)} track(s) {short} dropped as spurious: {int(drop.sum())} "
+                              f"person-frame(s) that duplicate or lie apart from every person (timeline frames "
+                              f"{', '.join(where[:5])}{', ...' if len(where) > 5 else ''})")
+            rows = FusedRows(**{f: getattr(rows, f)[~drop] for f in FusedRows.FIELDS})
+            ids = ids[~drop]
+        rows.person_id[:] = ids
+        return rows
 
     def finish(self, *, keep_work: bool = False, write: bool = True) -> tuple[Result, list[str]]:
         """Track, smooth, write the result; returns it and the problems (one line each, with counts)."""

@@ -70,14 +70,15 @@ class SmoothingReport:
         return tuple(g for g in self.gaps if not g.filled)
 
     def problems(self, fps: float) -> list[str]:
-        """One line per person with long gaps (counts and total seconds)."""
+        """One line per person with long gaps (counts, total seconds, the first gaps' timeline frames)."""
         out = []
         for pid in sorted({g.person_id for g in self.long_gaps}):
             gs = [g for g in self.long_gaps if g.person_id == pid]
             frames = sum(g.length for g in gs)
             secs = f" ({frames / fps:.2f} s)" if fps > 0 else ""
+            where = ", ".join(f"{g.start}-{g.start + g.length - 1}" for g in gs[:3]) + (", ..." if len(gs) > 3 else "")
             out.append(f"person {pid}: seen by no camera in {len(gs)} gap(s) of more than the fillable "
-                       f"length, {frames} frame(s){secs} left empty")
+                       f"length, {frames} frame(s){secs} left empty (timeline frames {where})")
         return out
 
 

@@ -27,6 +27,7 @@ What is simulated, reusing ``fusion_model.synth``:
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -223,6 +224,35 @@ def make_rig(cfg: SynthCaptureConfig, rng: np.random.Generator, subject: np.ndar
     cams = tuple(Camera(f"cam{i}", int(arr.image_size[i, 0]), int(arr.image_size[i, 1]), arr.K[i], np.zeros(0),
                         arr.R[i], arr.t[i]) for i in range(cfg.cameras))
     return Rig(cams, "floor", {"source": f"mvfuse synth capture (seed {cfg.seed})"})
+
+
+def clear_out_dir(out: str | Path, *, force: bool = False) -> Path:
+    """Make ``out`` a fresh folder for a capture: absent or empty is fine; a non-empty one is
+    refused unless ``force``, which empties it first (old prediction files would otherwise stay
+    beside the new ones and break the capture).
+
+    Raises:
+        ValueError: ``out`` is a file, or a non-empty folder without ``force``, or (with
+            ``force``) the current directory or one above it.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: exists and is not a folder; choose another capture folder")
+    entries = sorted(out.iterdir()) if out.is_dir() else []
+    if not entries:
+        return out
+    if not force:
+        raise ValueError(f"{out}: folder exists and is not empty ({len(entries)} entries, e.g. "
+                              f"'{entries[0].name}'); pass --force to empty it first, or choose another folder")
+    cwd = Path.cwd().resolve()
+    if cwd == out.resolve() or out.resolve() in cwd.parents:
+        raise ValueError(f"{out}: is the current directory or above it; refusing to empty it")
+    for e in entries:
+        if e.is_dir() and not e.is_symlink():
+            shutil.rmtree(e)
+        else:
+            e.unlink()
+    return out
 
 
 def synth_capture(out: str | Path, config: SynthCaptureConfig = SynthCaptureConfig(),

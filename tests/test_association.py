@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from multiview.association import Tracker, associate, pair_costs, ray_distance, rays_from_anchors
+from multiview.association import Tracker, associate, pair_costs, ray_distance, rays_from_anchors, resolve_fragments
 from _recon_helpers import body_points, ring_rig
 
 
@@ -100,3 +100,34 @@ def test_tracker_trusts_a_single_view_ray_not_its_depth() -> None:
     # The track was never pulled along the ray by the single-view depth.
     truth = np.array([[-0.5 + 0.01 * k, 0.1, 1.0] for k in range(60)])
     assert np.linalg.norm(np.array(positions) - truth, axis=1).max() < 0.05
+
+
+def _rows(tracks: dict[int, tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, ...]:
+    """``{id: (frames, roots)}`` -> flat ids, frames, roots, ray origins (all multi-view: NaN)."""
+    ids = np.concatenate([np.full(len(f), i) for i, (f, _) in tracks.items()])
+    frames = np.concatenate([f for f, _ in tracks.values()])
+    roots = np.concatenate([r for _, r in tracks.values()])
+    return ids, frames, roots, np.full((len(ids), 3), np.nan)
+
+
+def test_fragments_are_merged_into_the_track_they_continue_or_dropped() -> None:
+    t = np.arange(100)
+    walk = lambda x0, v: np.stack([x0 + v * t / 30.0, np.zeros(100), np.full(100, 0.9)], axis=1)  # noqa: E731
+    a, b = walk(-1.5, 0.6), walk(1.5, -0.6)  # two people crossing at frame 75
+    keep_a = np.r_[0:40, 46:100]  # person a's id broke for frames 40-45 ...
+    tracks = {
+        0: (keep_a, a[keep_a]),
+        1: (t, b),
+        7: (np.arange(40, 46), a[40:46] + [0.05, 0.0, 0.0]),  # ... which came out as a fragment of a
+        8: (np.array([20, 21, 22]), b[20:23] + [0.0, 0.4, 0.0]),  # a duplicate of b, in frames b is seen in
+        9: (np.array([60, 61]), np.array([[0.0, 3.0, 0.9]] * 2)),  # a ghost far from everyone
+    }
+    ids, frames, roots, origins = _rows(tracks)
+    out, frag = resolve_fragments(ids, frames, roots, origins, min_frames=15, max_distance=0.6, max_gap_frames=30)
+    assert frag.merged == {7: 0} and frag.dropped == (8, 9)
+    np.testing.assert_array_equal(np.sort(frames[out == 0]), t)  # person a whole again
+    assert (out[ids == 1] == 1).all() and (out[np.isin(ids, [8, 9])] == -1).all()
+    # A fragment too far in time from any track's end continues nothing.
+    late = {0: (t[:50], a[:50]), 3: (np.arange(90, 95), a[90:95])}
+    _, frag = resolve_fragments(*_rows(late), min_frames=15, max_distance=0.6, max_gap_frames=30)
+    assert frag.dropped == (3,) and not frag.merged

@@ -56,7 +56,7 @@ def test_quadratic_motion_passes_without_lag_and_gaps(body: BodyModel) -> None:
     assert not out.valid[0, 40:50].any() and not np.any(out.joints[0, 40:50])
     assert [(g.start, g.length, g.filled) for g in report.gaps] == [(20, 3, True), (40, 10, False)]
     assert report.problems(30.0) == ["person 0: seen by no camera in 1 gap(s) of more than the fillable length, "
-                                     "10 frame(s) (0.33 s) left empty"]
+                                     "10 frame(s) (0.33 s) left empty (timeline frames 40-49)"]
     ok = out.valid[0]
     # Quadratic translation passes unchanged: a centred quadratic Savitzky-Golay filter has no lag
     # (away from the filled gap, whose linear fill is not quadratic).

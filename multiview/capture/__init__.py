@@ -4,6 +4,7 @@ See docs/capture_format.md for the on-disk format.
 """
 
 from multiview.capture.capture import Capture as Capture
+from multiview.capture.capture import cameras_not_in_rig as cameras_not_in_rig
 from multiview.capture.capture import read_capture as read_capture
 from multiview.capture.capture import write_capture as write_capture
 from multiview.capture.convert import pack_capture as pack_capture

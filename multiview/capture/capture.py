@@ -70,7 +70,12 @@ def _rig_path(root: Path, meta: CaptureMeta) -> Path | None:
 
 
 def load_capture_rig(root: str | Path, meta: CaptureMeta) -> Rig | None:
-    """The rig ``capture.toml`` names (any format ``calib.io.load_rig`` reads), checked against the cameras."""
+    """The rig ``capture.toml`` names (any format ``calib.io.load_rig`` reads), as it is.
+
+    A rig lacking some capture cameras is not an error here: those cameras have no pose, so
+    the calibrated uses leave them out and say so (:func:`cameras_not_in_rig`), the same policy
+    as for a rig given on the command line.
+    """
     from calib.io import load_rig
 
     path = _rig_path(Path(root), meta)
@@ -78,11 +83,12 @@ def load_capture_rig(root: str | Path, meta: CaptureMeta) -> Rig | None:
         return None
     if not path.exists():
         raise FileNotFoundError(f"{path}: rig file named by {Path(root) / 'capture.toml'} (key 'rig') not found")
-    rig = load_rig(path)
-    missing = [n for n in meta.camera_names if n not in rig.names]
-    if missing:
-        raise CaptureError(f"{path}: capture cameras {missing} are not in the rig (it has {rig.names})")
-    return rig
+    return load_rig(path)
+
+
+def cameras_not_in_rig(camera_names: Sequence[str], rig: Rig) -> list[str]:
+    """The capture cameras (in view order) that ``rig`` has no camera of that name for."""
+    return [n for n in camera_names if n not in rig.names]
 
 
 def read_capture(root: str | Path, *, mmap: bool = True, load_rig: bool = True, progress: bool = True) -> Capture:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from multiview.capture.capture import read_capture
+from multiview.capture.capture import cameras_not_in_rig, read_capture
 from multiview.capture.layout import timestamps_path
 from multiview.capture.packed import PACKED_FORMAT
 from multiview.capture.track import BadEntry, CameraTrack
@@ -93,5 +93,9 @@ def check_capture(root: str | Path) -> CheckReport:
         }
     if cap.rig is None:
         report.warnings.append("no rig: the capture is uncalibrated (capture.toml has no 'rig')")
+    else:
+        for name in cameras_not_in_rig(cap.camera_names, cap.rig):
+            report.warnings.append(f"camera '{name}': not in the rig {root / str(cap.meta.rig)} (it has {cap.rig.names}); "
+                                   "calibrated uses (reconstruct, view) leave it out")
     report.ok = not report.errors and not report.bad
     return report

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from multiview.cli import add_subcommand
@@ -28,6 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--smooth", type=float, default=0.25, metavar="SECONDS",
                    help="temporal smoothing window in seconds (0: none; default 0.25)")
     p.add_argument("--max-gap", type=int, default=5, metavar="FRAMES", help="fill gaps up to this many frames (default 5)")
+    p.add_argument("--min-track", type=float, default=0.5, metavar="SECONDS",
+                   help="a track shorter than this is no person: merged into the track it continues, or dropped "
+                        "and reported (default 0.5; at most half the recording)")
     p.add_argument("--chunk-frames", type=int, default=512, help="frames per resumable chunk (default 512)")
     p.add_argument("--workers", type=int, default=1, help="local processes fusing chunks (or captures) in parallel")
     p.add_argument("--keep-chunks", action="store_true", help="keep the chunk folder <out>.work after success")
@@ -39,7 +43,7 @@ def _config(args: argparse.Namespace):
     from multiview.reconstruct import ReconstructConfig
 
     return ReconstructConfig(chunk_frames=args.chunk_frames, fps=args.fps, sync=args.sync,
-                             smooth_window_s=args.smooth, max_gap=args.max_gap)
+                             smooth_window_s=args.smooth, max_gap=args.max_gap, min_track_s=args.min_track)
 
 
 def print_summary(summary: dict, title: str = "reconstruction") -> None:
@@ -62,10 +66,25 @@ def print_summary(summary: dict, title: str = "reconstruction") -> None:
         table.add_row(key.replace("_", " "), str(v))
     console.print(table)
     for line in summary.get("problems", []):
-        console.print(f"[yellow]problem:[/yellow] {line}")
+        console.print(f"[yellow]problem:[/yellow] {line}", soft_wrap=True)
+    if summary.get("result"):
+        print(f"wrote {summary['result']}")  # plain: a path to copy, never wrapped by the table
 
 
 def run(args: argparse.Namespace) -> int:
+    from multiview.reconstruct import default_work_dir
+
+    try:
+        return _run(args)
+    except KeyboardInterrupt:
+        many = len(args.captures) > 1
+        work = f"{args.out}/*.npz.work" if many else str(default_work_dir(args.out))
+        print(f"interrupted: finished chunks are kept in {work}; rerun the same command to resume from them",
+              file=sys.stderr)
+        return 130
+
+
+def _run(args: argparse.Namespace) -> int:
     from multiview.reconstruct import reconstruct, reconstruct_many
 
     cfg = _config(args)

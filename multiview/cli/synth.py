@@ -24,10 +24,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Write a capture in the capture format (docs/capture_format.md) with its ground truth in "
                     "ground_truth/truth.npz (a result file of the true motion; see docs/reconstruction.md).",
         epilog="examples:\n  mvfuse synth capture -o demo/synth4 --cameras 4 --people 2 --frames 120 --seed 3\n"
-               "  mvfuse synth capture -o walk_capture --cameras 2 --motion walk_poses.npz",
+               "  mvfuse synth capture -o walk_capture --cameras 2 --motion walk_poses.npz\n"
+               "  mvfuse synth capture -o demo/synth4 --force --seed 4   # replace an earlier capture",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    c.add_argument("-o", "--out", required=True, help="capture directory to write")
+    c.add_argument("-o", "--out", required=True, help="capture directory to write (new or empty; see --force)")
+    c.add_argument("--force", action="store_true", help="empty OUT first when it exists and is not empty")
     c.add_argument("--cameras", type=int, default=2, help="number of cameras, 1-8 (default 2)")
     c.add_argument("--people", type=int, default=1, help="number of people (default 1)")
     c.add_argument("--frames", type=int, help="frames (default 90; with --motion, the file's)")
@@ -50,8 +52,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from multiview.synth_capture import SynthCaptureConfig, synth_capture
+    from multiview.synth_capture import SynthCaptureConfig, clear_out_dir, synth_capture
 
+    clear_out_dir(args.out, force=args.force)  # before the work: a refusal costs nothing
     frames, fps = args.frames, args.fps
     if args.motion is not None and (frames is None or fps is None):
         from fusion_model.motion import load_motion_clip
