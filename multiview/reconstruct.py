@@ -215,13 +215,16 @@ class Reconstruction:
             estimation of ``sync="auto"``.
         mmap: packed captures: memory-map (bounded memory, frames read as chunks need them);
             ``False`` reads everything up front.
+        prepare_work: check (and if stale, clear) and create the chunk folder; ``False`` for a
+            worker that only computes chunks (:meth:`compute_chunk`) for a driver that writes them.
     """
 
     def __init__(self, capture_dir: str | Path, out: str | Path, *, rig: str | Path | None = None,
                  body: str | Path | None = None, model: str | Path = DEFAULT,
                  config: ReconstructConfig = ReconstructConfig(), work_dir: str | Path | None = None,
                  mhr_mapping: str | Path | None = None, mhr_mesh: str | Path | None = None,
-                 offsets: dict[str, float] | None = None, mmap: bool = True, progress: bool = False) -> None:
+                 offsets: dict[str, float] | None = None, mmap: bool = True, progress: bool = False,
+                 prepare_work: bool = True) -> None:
         self.args = dict(capture_dir=str(capture_dir), out=str(out), rig=None if rig is None else str(rig),
                          body=None if body is None else str(body), model=str(model), config=config,
                          work_dir=None if work_dir is None else str(work_dir),
@@ -245,7 +248,8 @@ class Reconstruction:
         T = self.match.num_frames
         self.num_chunks = (T + config.chunk_frames - 1) // config.chunk_frames
         self.key = self._key()
-        self._prepare_work()
+        if prepare_work:  # False on a worker that only computes chunks for a driver that writes them
+            self._prepare_work()
 
     # ------------------------------------------------------------------ setup
     def _relative(self, path: str | Path) -> str:
@@ -396,6 +400,23 @@ class Reconstruction:
 
     def run_chunk(self, i: int) -> Path:
         """Fuse chunk ``i`` and write its file atomically; returns the path."""
+        return self.write_chunk(i, self.compute_chunk(i))
+
+    def chunk_frames(self, i: int) -> int:
+        """Timeline slots in chunk ``i`` (the last one may be short)."""
+        cs = self.config.chunk_frames
+        return min((i + 1) * cs, self.match.num_frames) - i * cs
+
+    def write_chunk(self, i: int, arrays: dict[str, np.ndarray]) -> Path:
+        """Write chunk ``i``'s arrays (from :meth:`compute_chunk`) atomically; returns the path."""
+        path = self.chunk_path(i)
+        tmp = path.with_name(path.stem + ".tmp.npz")
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+        return path
+
+    def compute_chunk(self, i: int) -> dict[str, np.ndarray]:
+        """Fuse chunk ``i``: the arrays of its chunk file (start slot, fused rows, problems)."""
         cs = self.config.chunk_frames
         a, b = i * cs, min((i + 1) * cs, self.match.num_frames)
         log = ProblemLog()
@@ -417,11 +438,7 @@ class Reconstruction:
         fused = self.pipeline.fuse_batch(FrameArrays(pts, valid))
         for what, n in (self.pipeline.report.counts - before).items():
             log.add(what, n)
-        path = self.chunk_path(i)
-        tmp = path.with_name(path.stem + ".tmp.npz")
-        np.savez(tmp, start=np.int64(a), **log.to_arrays(), **fused.to_arrays())
-        os.replace(tmp, path)
-        return path
+        return {"start": np.int64(a), **log.to_arrays(), **fused.to_arrays()}
 
     def run(self, *, workers: int = 1, progress: bool = True) -> tuple[int, float, int]:
         """Fuse every pending chunk; returns (chunks reused, fusion seconds, frames fused).
@@ -431,22 +448,30 @@ class Reconstruction:
         """
         todo = self.pending()
         reused = self.num_chunks - len(todo)
-        cs = self.config.chunk_frames
-        frames = sum(min((i + 1) * cs, self.match.num_frames) - i * cs for i in todo)
+        frames = sum(self.chunk_frames(i) for i in todo)
         bar = tqdm(total=self.match.num_frames, initial=self.match.num_frames - frames, unit="frame",
                    desc="reconstruct", disable=not progress, leave=False)
         t0 = time.perf_counter()
         if workers <= 1 or len(todo) <= 1:
             for i in todo:
                 self.run_chunk(i)
-                bar.update(min((i + 1) * cs, self.match.num_frames) - i * cs)
+                bar.update(self.chunk_frames(i))
         else:
             threads = max(1, (os.cpu_count() or 1) // workers)
-            with ProcessPoolExecutor(workers, initializer=_worker_init, initargs=({**self.args, "offsets": self.offsets}, threads)) as pool:
+            with ProcessPoolExecutor(workers, initializer=_worker_init, initargs=(self.worker_args(), threads)) as pool:
                 for i in pool.map(_worker_chunk, todo):
-                    bar.update(min((i + 1) * cs, self.match.num_frames) - i * cs)
+                    bar.update(self.chunk_frames(i))
         bar.close()
         return reused, time.perf_counter() - t0, frames
+
+    def worker_args(self) -> dict:
+        """Keyword arguments that rebuild this reconstruction elsewhere (another process or machine)
+        without estimating the clock offsets again: the same chunks, the same key."""
+        return {**self.args, "offsets": self.offsets}
+
+    def report(self, result: Result, problems: list[str], reused: int, seconds: float,
+               frames: int) -> "ReconstructionReport":
+        return ReconstructionReport(result, self.out, problems, self.offsets, self.num_chunks, reused, seconds, frames)
 
     # ----------------------------------------------------------------- finish
     def load_rows(self) -> FusedRows:
@@ -570,26 +595,40 @@ def reconstruct(capture_dir: str | Path, out: str | Path, *, rig: str | Path | N
                          mhr_mapping=mhr_mapping, mhr_mesh=mhr_mesh, progress=progress)
     reused, seconds, frames = rec.run(workers=workers, progress=progress)
     result, problems = rec.finish(keep_work=keep_work)
-    return ReconstructionReport(result, rec.out, problems, rec.offsets, rec.num_chunks, reused, seconds, frames)
+    return rec.report(result, problems, reused, seconds, frames)
+
+
+def failure(capture: str | Path, out: str | Path, exc: BaseException) -> dict:
+    """The summary of a capture that failed: its folder, the result it did not write, the reason."""
+    return {"capture": str(capture), "result": None, "intended_result": str(result_path(out)),
+            "error": f"{type(exc).__name__}: {exc}"}
 
 
 def _one(job: tuple[str, str, dict]) -> dict:
     capture_dir, out, kw = job
-    return reconstruct(capture_dir, out, progress=False, **kw).summary()
+    try:
+        return {"capture": capture_dir, **reconstruct(capture_dir, out, progress=False, **kw).summary()}
+    except Exception as exc:  # noqa: BLE001 - one bad recording must not stop the others; its reason is reported
+        return failure(capture_dir, out, exc)
+
+
+def result_paths(captures: Sequence[str | Path], out_dir: str | Path) -> list[Path]:
+    """``out_dir/<capture folder name>.npz`` per capture; refuses names that would collide."""
+    names = [Path(c).resolve().name for c in captures]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise ValueError(f"captures share folder names {dupes}: their results would collide in {out_dir}")
+    return [Path(out_dir) / f"{n}.npz" for n in names]
 
 
 def reconstruct_many(captures: Sequence[str | Path], out_dir: str | Path, *, workers: int = 1,
                      **kwargs: object) -> list[dict]:
     """Reconstruct several captures into ``out_dir/<capture name>.npz``, ``workers`` at a time (local processes).
 
-    Returns each run's :meth:`ReconstructionReport.summary`, in the order given.
+    Returns each run's :meth:`ReconstructionReport.summary` (plus ``capture``), in the order given;
+    a capture that failed gives :func:`failure`'s dict (``error``: the reason) and the others go on.
     """
-    out_dir = Path(out_dir)
-    names = [Path(c).resolve().name for c in captures]
-    dupes = sorted({n for n in names if names.count(n) > 1})
-    if dupes:
-        raise ValueError(f"captures share folder names {dupes}: their results would collide in {out_dir}")
-    jobs = [(str(c), str(out_dir / f"{n}.npz"), dict(kwargs)) for c, n in zip(captures, names)]
+    jobs = [(str(c), str(o), dict(kwargs)) for c, o in zip(captures, result_paths(captures, out_dir))]
     if workers <= 1:
         return [_one(j) for j in jobs]
     with ProcessPoolExecutor(workers, initializer=torch.set_num_threads,
@@ -598,4 +637,5 @@ def reconstruct_many(captures: Sequence[str | Path], out_dir: str | Path, *, wor
 
 
 __all__ = ["ReconstructConfig", "ReconstructionReport", "Reconstruction", "ReconstructError", "reconstruct",
-           "reconstruct_many", "load_models", "Models", "CaptureError"]
+           "reconstruct_many", "load_models", "Models", "CaptureError", "result_path", "result_paths",
+           "default_work_dir", "failure"]

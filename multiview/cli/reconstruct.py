@@ -15,6 +15,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         sub, "reconstruct", "reconstruct world-frame SMPL-format motion from a recorded multi-camera capture",
         "mvfuse reconstruct demo/capture -o demo/result.npz --json",
     )
+    p.epilog = p.epilog.replace("example:", "examples:") + ("\n  mvfuse reconstruct demo/capture -o demo/result_ray.npz --executor ray --workers 2"
+                 "   # chunks as tasks on a local Ray (pip install 'mvfuse[ray]')")
     p.add_argument("captures", nargs="+", metavar="DIR", help="capture directory (several: -o is a folder)")
     p.add_argument("-o", "--out", required=True, help="result .npz (or a folder when several captures are given)")
     p.add_argument("--rig", help="rig file overriding the capture's (any format 'mvfuse rig convert' reads)")
@@ -33,7 +35,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a track shorter than this is no person: merged into the track it continues, or dropped "
                         "and reported (default 0.5; at most half the recording)")
     p.add_argument("--chunk-frames", type=int, default=512, help="frames per resumable chunk (default 512)")
-    p.add_argument("--workers", type=int, default=1, help="local processes fusing chunks (or captures) in parallel")
+    p.add_argument("--workers", type=int, help="local executor: processes fusing chunks (or captures) in parallel "
+                   "(default 1); --executor ray: CPUs of the local Ray it starts (default all)")
+    p.add_argument("--executor", default="local", metavar="local|ray|ray:ADDRESS",
+                   help="local (default): this machine; ray: every capture's chunks as tasks on a local Ray started "
+                        "for the run; ray:ADDRESS: on an existing cluster (ray:auto, ray://HEAD:10001). "
+                        "Needs pip install 'mvfuse[ray]'")
     p.add_argument("--keep-chunks", action="store_true", help="keep the chunk folder <out>.work after success")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=run)
@@ -86,22 +93,29 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from multiview.reconstruct import reconstruct, reconstruct_many
+    from multiview.reconstruct_ray import parse_executor
 
+    executor, address = parse_executor(args.executor)
     cfg = _config(args)
     kw = dict(rig=args.rig, body=args.body, model=args.model, config=cfg, keep_work=args.keep_chunks,
               mhr_mapping=args.mhr_mapping, mhr_mesh=args.mhr_mesh)
-    if len(args.captures) > 1:
-        summaries = reconstruct_many(args.captures, args.out, workers=args.workers, **kw)
-        if args.json:
-            print(json.dumps(summaries))
-        else:
-            for s in summaries:
-                print_summary(s, title=str(Path(s["result"]).name))
-        return 0
-    rep = reconstruct(args.captures[0], args.out, workers=args.workers, progress=not args.json, **kw)
-    s = rep.summary()
-    if args.json:
-        print(json.dumps(s))
+    if executor == "ray":
+        from multiview.reconstruct_ray import reconstruct_on_ray
+
+        summaries = reconstruct_on_ray(args.captures, args.out, address=address, num_cpus=args.workers,
+                                       progress=not args.json, **kw)
+    elif len(args.captures) > 1:
+        summaries = reconstruct_many(args.captures, args.out, workers=args.workers or 1, **kw)
     else:
-        print_summary(s)
-    return 0
+        rep = reconstruct(args.captures[0], args.out, workers=args.workers or 1, progress=not args.json, **kw)
+        summaries = [rep.summary()]
+    failed = [s for s in summaries if s.get("error")]
+    if args.json:
+        print(json.dumps(summaries[0] if len(args.captures) == 1 else summaries))
+    else:
+        for s in summaries:
+            if not s.get("error"):
+                print_summary(s, title=str(Path(s["result"]).name) if len(summaries) > 1 else "reconstruction")
+    for s in failed:
+        print(f"mvfuse reconstruct: failed: {s['capture']}: {s['error']}", file=sys.stderr)
+    return 1 if failed else 0

@@ -1,0 +1,103 @@
+"""Reconstruction with the Ray executor on a local 2-CPU Ray: identical to local runs, resume, failures (issue 17)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from _recon_helpers import shipped_weights, untrained_checkpoint
+from fusion_model.body import load_body_model
+from multiview.reconstruct import ReconstructConfig, Reconstruction, reconstruct
+from multiview.reconstruct_ray import ExecutorError, import_ray, parse_executor
+from multiview.result import load_result
+from multiview.synth_capture import SynthCaptureConfig, synth_capture
+
+FIELDS = ("person_ids", "valid", "single_view", "filled", "global_orient", "body_pose", "betas", "transl", "joints",
+          "view_weights", "timestamps")
+CFG = ReconstructConfig(chunk_frames=8)
+
+
+def test_executor_names_and_a_clear_error_without_ray(monkeypatch) -> None:
+    assert parse_executor("local") == ("local", None)
+    assert parse_executor("ray") == ("ray", None)
+    assert parse_executor("ray:ray://head:10001") == ("ray", "ray://head:10001")
+    with pytest.raises(ExecutorError, match="local | ray | ray:ADDRESS"):
+        parse_executor("dask")
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError, as where it is not installed
+    with pytest.raises(ExecutorError, match=r"pip install 'mvfuse\[ray\]'"):
+        import_ray()
+
+
+@pytest.fixture(scope="module")
+def ray_session():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=128 * 2**20, logging_level="warning")
+    yield ray
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory) -> str:
+    return shipped_weights() or str(untrained_checkpoint(tmp_path_factory.mktemp("weights"), load_body_model("standin")))
+
+
+@pytest.fixture(scope="module")
+def captures(tmp_path_factory) -> list[Path]:
+    root = tmp_path_factory.mktemp("captures")
+    body = load_body_model("standin")
+    out = []
+    for seed, people in ((1, 2), (2, 1)):
+        out.append(synth_capture(root / f"rec{seed}", SynthCaptureConfig(frames=30, people=people, seed=seed,
+                                                                          layout="packed"), body).root)
+    return out
+
+
+@pytest.fixture()
+def one_thread():
+    """Local references fuse with one torch thread, as each Ray task does: then results are bit-identical."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_ray_equals_local_resumes_and_reports_a_failed_capture(tmp_path: Path, ray_session, weights: str,
+                                                               captures: list[Path], one_thread) -> None:
+    from multiview.reconstruct_ray import reconstruct_on_ray
+
+    local = [reconstruct(c, tmp_path / "local" / f"{c.name}.npz", model=weights, config=CFG, progress=False).result
+             for c in captures]
+    out = tmp_path / "ray"
+    # An interrupted earlier run left chunks 0 and 2 of the first capture: they are reused.
+    partial = Reconstruction(captures[0], out / f"{captures[0].name}.npz", model=weights, config=CFG)
+    partial.run_chunk(0)
+    partial.run_chunk(2)
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "capture.toml").write_text("not = [toml")
+    summaries = reconstruct_on_ray([*captures, broken], out, model=weights, config=CFG, progress=False)
+    assert [s["capture"] for s in summaries] == [str(c) for c in [*captures, broken]]
+    assert summaries[0]["chunks"] == 4 and summaries[0]["chunks_reused"] == 2 and summaries[1]["chunks_reused"] == 0
+    assert summaries[2]["result"] is None and "capture.toml" in summaries[2]["error"]
+    for c, ref in zip(captures, local):
+        got = load_result(out / f"{c.name}.npz")
+        for f in FIELDS:
+            assert np.array_equal(getattr(got, f), getattr(ref, f)), (c.name, f)
+    assert not (out / f"{captures[0].name}.npz.work").exists()
+
+
+def test_cli_one_capture_on_ray(tmp_path: Path, ray_session, weights: str, captures: list[Path], one_thread,
+                                capsys) -> None:
+    from multiview.cli import main
+
+    assert main(["reconstruct", str(captures[1]), "-o", str(tmp_path / "one"), "--executor", "ray", "--model", weights,
+                 "--chunk-frames", "8", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["result"] == str(tmp_path / "one.npz") and s["people"] == 1 and s["frames"] == 30
+    ref = reconstruct(captures[1], tmp_path / "ref.npz", model=weights, config=CFG, progress=False).result
+    assert np.array_equal(load_result(tmp_path / "one.npz").joints, ref.joints)
