@@ -61,3 +61,10 @@ def shipped_weights() -> str | None:
     from fusion_model.checkpoint import DEFAULT, WEIGHTS_DIR
 
     return DEFAULT if (WEIGHTS_DIR / f"{DEFAULT}.safetensors").exists() else None
+
+
+def weights_for_tests(tmp_path_factory) -> str:  # noqa: ANN001 - pytest's TempPathFactory
+    """The shipped weights when present, else an untrained stand-in checkpoint in a fresh folder."""
+    from fusion_model.body import load_body_model
+
+    return shipped_weights() or str(untrained_checkpoint(tmp_path_factory.mktemp("weights"), load_body_model("standin")))

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from _recon_helpers import shipped_weights, untrained_checkpoint
+from _recon_helpers import weights_for_tests
 from calib.io import load_rig, save_rig
 from fusion_model.body import load_body_model
 from multiview.capture import check_capture
@@ -25,8 +25,8 @@ def body():
 
 
 @pytest.fixture(scope="module")
-def weights(tmp_path_factory, body) -> str:
-    return shipped_weights() or str(untrained_checkpoint(tmp_path_factory.mktemp("weights"), body))
+def weights(tmp_path_factory) -> str:
+    return weights_for_tests(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from _recon_helpers import shipped_weights, untrained_checkpoint
+from _recon_helpers import weights_for_tests
 from fusion_model.body import load_body_model
 from multiview.reconstruct import ReconstructConfig, Reconstruction, reconstruct
 from multiview.reconstruct_ray import ExecutorError, import_ray, parse_executor
@@ -37,13 +37,22 @@ def test_executor_names_and_a_clear_error_without_ray(monkeypatch) -> None:
 def ray_session():
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, object_store_memory=128 * 2**20, logging_level="warning")
+
+    def _import_pipeline() -> bool:  # nested: Ray ships it by value (the workers cannot import tests/)
+        import multiview.reconstruct  # noqa: F401 - torch and the pipeline: most of a worker's start-up
+
+        return True
+
+    # Both workers start importing now, while the captures and local references are made.
+    warm = [ray.remote(num_cpus=1)(_import_pipeline).remote() for _ in range(2)]
     yield ray
+    ray.get(warm)
     ray.shutdown()
 
 
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory) -> str:
-    return shipped_weights() or str(untrained_checkpoint(tmp_path_factory.mktemp("weights"), load_body_model("standin")))
+    return weights_for_tests(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +75,7 @@ def one_thread():
     torch.set_num_threads(before)
 
 
-def test_ray_equals_local_resumes_and_reports_a_failed_capture(tmp_path: Path, ray_session, weights: str,
+def test_ray_equals_local_resumes_and_reports_a_failed_capture(ray_session, tmp_path: Path, weights: str,
                                                                captures: list[Path], one_thread) -> None:
     from multiview.reconstruct_ray import reconstruct_on_ray
 
