@@ -217,6 +217,9 @@ class Reconstruction:
             ``False`` reads everything up front.
         prepare_work: check (and if stale, clear) and create the chunk folder; ``False`` for a
             worker that only computes chunks (:meth:`compute_chunk`) for a driver that writes them.
+        model_cache: a dict shared by the reconstructions of one run: models loaded once per
+            (body, weights, bridge) instead of once per capture (read-only use; files must not change
+            during the run).
     """
 
     def __init__(self, capture_dir: str | Path, out: str | Path, *, rig: str | Path | None = None,
@@ -224,7 +227,7 @@ class Reconstruction:
                  config: ReconstructConfig = ReconstructConfig(), work_dir: str | Path | None = None,
                  mhr_mapping: str | Path | None = None, mhr_mesh: str | Path | None = None,
                  offsets: dict[str, float] | None = None, mmap: bool = True, progress: bool = False,
-                 prepare_work: bool = True) -> None:
+                 prepare_work: bool = True, model_cache: dict | None = None) -> None:
         self.args = dict(capture_dir=str(capture_dir), out=str(out), rig=None if rig is None else str(rig),
                          body=None if body is None else str(body), model=str(model), config=config,
                          work_dir=None if work_dir is None else str(work_dir),
@@ -237,7 +240,15 @@ class Reconstruction:
         self.log = ProblemLog()  # problems counted here, with the file and frame of the first few
         self.capture = read_capture(capture_dir, mmap=mmap, load_rig=rig is None, progress=progress)
         self.rig = self._rig(rig)
-        self.models = load_models(self.capture, body=body, model=model, mhr_mapping=mhr_mapping, mhr_mesh=mhr_mesh)
+        # One process reconstructing many captures (Ray's driver and workers) loads each model once.
+        mkey = (self.args["body"], self.args["model"], self.args["mhr_mapping"], self.args["mhr_mesh"],
+                self.capture.meta.topology, self.capture.meta.num_vertices)
+        if model_cache is not None and mkey in model_cache:
+            self.models = model_cache[mkey]
+        else:
+            self.models = load_models(self.capture, body=body, model=model, mhr_mapping=mhr_mapping, mhr_mesh=mhr_mesh)
+            if model_cache is not None:
+                model_cache[mkey] = self.models
         self.pipeline = FusionPipeline(self.rig, self.models.fusion, self.models.bridge,
                                        max_cost=config.max_cost, batch_size=config.batch_size)
         for b in self.capture.bad:

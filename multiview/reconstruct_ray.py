@@ -2,7 +2,9 @@
 
 The driver (the process running ``mvfuse reconstruct``) opens each capture, estimates its clock
 offsets and plans its chunks exactly as a local run does (:class:`multiview.reconstruct.Reconstruction`:
-same chunks, same resume key), then submits one Ray task per chunk not done yet. A task rebuilds
+same chunks, same resume key), then submits one Ray task per chunk not done yet. It opens the next
+capture while fewer than four tasks per cluster CPU are in flight, so it holds only a few captures
+open at a time however many are given, and loads each model once. A task rebuilds
 that capture's reconstruction on its worker from :meth:`Reconstruction.worker_args` (the driver's
 offsets, so no second estimate; kept per worker process, so a worker opens a capture once), fuses
 its chunk with ``threads`` torch threads and returns the chunk's arrays. The driver writes each
@@ -66,6 +68,7 @@ def import_ray() -> Any:
 
 
 _OPEN: "OrderedDict[str, Reconstruction]" = OrderedDict()  # per worker process: key -> reconstruction
+_MODELS: dict = {}  # per worker process: models loaded once for every capture it sees
 
 
 def _chunk_task(args: dict, key: str, i: int, threads: int) -> dict[str, np.ndarray]:
@@ -73,7 +76,7 @@ def _chunk_task(args: dict, key: str, i: int, threads: int) -> dict[str, np.ndar
     torch.set_num_threads(threads)
     rec = _OPEN.get(key)
     if rec is None:
-        rec = Reconstruction(**args, prepare_work=False)
+        rec = Reconstruction(**args, prepare_work=False, model_cache=_MODELS)
         if rec.key != key:
             raise ReconstructError(f"{args['capture_dir']}: this worker sees another capture, rig or weights "
                                    f"(resume key {rec.key}) than the driver ({key}); every node must see the same "
@@ -142,31 +145,40 @@ def reconstruct_on_ray(captures: Sequence[str | Path], out: str | Path, *, addre
 
 def _run(ray: Any, jobs: list[_Job], threads: int, progress: bool, keep_work: bool, kwargs: dict) -> list[dict]:
     task = ray.remote(num_cpus=threads)(_chunk_task)
+    models: dict = {}  # the driver loads each model once for all captures
+    # Tasks kept in flight: enough to keep every CPU of the cluster busy while the driver opens the
+    # next capture, few enough that the driver holds only a handful of captures open at a time.
+    window = max(8, 4 * int(ray.cluster_resources().get("CPU", 1)) // threads)
     where: dict[Any, tuple[_Job, int]] = {}
-    for job in jobs:
+    bar = tqdm(total=0, unit="frame", desc="reconstruct (ray)", disable=not progress, leave=False)
+    waiting = list(jobs)
+
+    def open_next() -> None:
+        job = waiting.pop(0)
         try:
-            job.rec = Reconstruction(job.capture, job.out, **kwargs)
+            job.rec = Reconstruction(job.capture, job.out, model_cache=models, **kwargs)
         except Exception as exc:  # noqa: BLE001 - reported per capture; the others go on
             job.summary = failure(job.capture, job.out, exc)
-            continue
+            return
         rec = job.rec
         job.todo = set(rec.pending())
         job.reused = rec.num_chunks - len(job.todo)
         job.frames = sum(rec.chunk_frames(i) for i in job.todo)
         job.started = time.perf_counter()
+        bar.total += rec.match.num_frames
+        bar.update(rec.match.num_frames - job.frames)
+        if not job.todo:
+            _finish(job, keep_work)
         args = rec.worker_args()
         for i in sorted(job.todo):
             where[task.remote(args, rec.key, i, threads)] = (job, i)
-    live = [j for j in jobs if j.rec is not None]
-    total = sum(j.rec.match.num_frames for j in live)
-    bar = tqdm(total=total, initial=total - sum(j.frames for j in live), unit="frame", desc="reconstruct (ray)",
-               disable=not progress, leave=False)
-    for job in live:
-        if not job.todo:
-            _finish(job, keep_work)
-    pending = list(where)
-    while pending:
-        done, pending = ray.wait(pending, num_returns=1)
+
+    while waiting or where:
+        while waiting and len(where) < window:
+            open_next()
+        if not where:
+            continue
+        done, _ = ray.wait(list(where), num_returns=1)
         job, i = where.pop(done[0])
         if job.summary is not None:  # the capture failed already: its other tasks were cancelled
             continue
@@ -175,6 +187,7 @@ def _run(ray: Any, jobs: list[_Job], threads: int, progress: bool, keep_work: bo
             job.rec.write_chunk(i, arrays)
         except Exception as exc:  # noqa: BLE001 - a failed chunk fails its capture only
             job.summary = failure(job.capture, job.out, _cause(exc))
+            job.rec = None
             for ref, (other, _) in where.items():
                 if other is job:
                     ray.cancel(ref)
@@ -195,8 +208,10 @@ def _finish(job: _Job, keep_work: bool) -> None:
         result, problems = rec.finish(keep_work=keep_work)
     except Exception as exc:  # noqa: BLE001
         job.summary = failure(job.capture, job.out, exc)
+        job.rec = None
         return
     job.summary = {"capture": job.capture, **rec.report(result, problems, job.reused, seconds, job.frames).summary()}
+    job.rec = None  # the driver keeps only the captures in flight open
 
 
 __all__ = ["reconstruct_on_ray", "parse_executor", "import_ray", "ExecutorError", "EXECUTORS"]
