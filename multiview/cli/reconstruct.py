@@ -15,7 +15,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         sub, "reconstruct", "reconstruct world-frame SMPL-format motion from a recorded multi-camera capture",
         "mvfuse reconstruct demo/capture -o demo/result.npz --json",
     )
-    p.epilog = p.epilog.replace("example:", "examples:") + ("\n  mvfuse reconstruct demo/capture -o demo/result_ray.npz --executor ray --workers 2"
+    p.epilog += ("\n  mvfuse reconstruct demo/capture -o demo/result_ray.npz --executor ray --workers 2"
                  "   # chunks as tasks on a local Ray (pip install 'mvfuse[ray]')")
     p.add_argument("captures", nargs="+", metavar="DIR", help="capture directory (several: -o is a folder)")
     p.add_argument("-o", "--out", required=True, help="result .npz (or a folder when several captures are given)")
