@@ -14,9 +14,11 @@ Stages (see ``docs/reconstruction.md``):
    atomically to ``<work>/chunk_NNNNNN.npz``; ``<work>/manifest.json`` records a key of
    everything that determines the result (capture, rig, body, weights, settings), so a run
    that was interrupted resumes with the chunks already done and gives the identical result.
-   Chunks are independent: ``workers > 1`` fuses them in local processes.
-4. **Track** identities over the whole timeline (:class:`multiview.association.Tracker`),
-   **smooth** and fill short gaps (:mod:`multiview.smoothing`), and write the
+   Chunks are independent: ``workers > 1`` fuses them in local processes, and
+   :mod:`multiview.reconstruct_ray` as Ray tasks.
+4. **Track** identities over the whole timeline (:class:`multiview.association.Tracker`; tracks
+   shorter than ``min_track_s`` merged into the track they continue or dropped,
+   :func:`multiview.association.resolve_fragments`), **smooth** and fill short gaps (:mod:`multiview.smoothing`), and write the
    :class:`~multiview.result.Result` (never NaN; invalid frames are zeros with ``valid``
    False). Problems (bad frames, missing cameras, unmatched or disordered timestamps,
    long gaps) are reported once each with counts and stored in the result's metadata.
@@ -447,8 +449,8 @@ class Reconstruction:
             valid.append(v)
         before = Counter(self.pipeline.report.counts)
         fused = self.pipeline.fuse_batch(FrameArrays(pts, valid))
-        for what, n in (self.pipeline.report.counts - before).items():
-            log.add(what, n)
+        for what, count in (self.pipeline.report.counts - before).items():
+            log.add(what, count)
         return {"start": np.int64(a), **log.to_arrays(), **fused.to_arrays()}
 
     def run(self, *, workers: int = 1, progress: bool = True) -> tuple[int, float, int]:
