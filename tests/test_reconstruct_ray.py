@@ -110,3 +110,28 @@ def test_cli_one_capture_on_ray(tmp_path: Path, ray_session, weights: str, captu
     assert s["result"] == str(tmp_path / "one.npz") and s["people"] == 1 and s["frames"] == 30
     ref = reconstruct(captures[1], tmp_path / "ref.npz", model=weights, config=CFG, progress=False).result
     assert np.array_equal(load_result(tmp_path / "one.npz").joints, ref.joints)
+
+
+def test_a_capture_whose_tasks_fail_is_reported_and_the_others_finish(ray_session, tmp_path: Path, weights: str,
+                                                                      captures: list[Path], monkeypatch) -> None:
+    import shutil
+
+    import multiview.reconstruct_ray as rr
+
+    doomed = tmp_path / "doomed"
+    shutil.copytree(captures[1], doomed)
+
+    class DriverOnly(Reconstruction):
+        """The driver plans the capture, then its file goes: the workers (which import the real class) cannot read it."""
+
+        def __init__(self, capture_dir, *args, **kwargs) -> None:  # noqa: ANN001
+            super().__init__(capture_dir, *args, **kwargs)
+            if Path(capture_dir) == doomed:
+                (doomed / "cameras" / "cam1.npz").unlink()
+
+    monkeypatch.setattr(rr, "Reconstruction", DriverOnly)
+    cfg = ReconstructConfig(chunk_frames=10)  # another resume key than the other tests': no worker has it open
+    summaries = rr.reconstruct_on_ray([doomed, captures[0]], tmp_path / "out", model=weights, config=cfg,
+                                      progress=False)
+    assert summaries[0]["result"] is None and "cam1.npz" in summaries[0]["error"], summaries[0]
+    assert summaries[1]["people"] == 2 and load_result(tmp_path / "out" / f"{captures[0].name}.npz").num_frames == 30
