@@ -52,7 +52,8 @@ def main() -> None:
         record("local_1_process", time.perf_counter() - t0)
         for cpus in (1, 2):
             t0 = time.perf_counter()
-            ray.init(num_cpus=cpus, include_dashboard=False, object_store_memory=128 * 2**20, logging_level="warning")
+            ray.init(address="local", num_cpus=cpus, include_dashboard=False, object_store_memory=128 * 2**20,
+                     logging_level="warning")
             started = time.perf_counter() - t0
             reconstruct_on_ray(caps, tmp / f"ray{cpus}", config=cfg, progress=False)
             record(f"ray_{cpus}_cpu", time.perf_counter() - t0, started)

@@ -23,6 +23,7 @@ filesystem), and every node needs mvfuse installed (``pip install mvfuse[ray]`` 
 
 from __future__ import annotations
 
+import socket
 import time
 from collections import OrderedDict
 from collections.abc import Sequence
@@ -55,6 +56,23 @@ def parse_executor(text: str) -> tuple[str, str | None]:
     if text.startswith("ray:") and len(text) > 4:
         return "ray", text[4:]
     raise ExecutorError(f"--executor must be {EXECUTORS}, got '{text}'")
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Fail fast on a ``HOST:PORT`` with nothing listening (``ray.init`` would retry for minutes).
+
+    ``auto`` and ``ray://`` addresses are left to Ray, which fails quickly on them.
+    """
+    if address == "auto" or "://" in address:
+        return
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise ExecutorError(f"--executor ray:{address}: expected ray:HOST:PORT, ray:auto or ray:ray://HOST:PORT")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ExecutorError(f"--executor ray:{address}: nothing answers there ({exc}); start a cluster "
+                            "('ray start --head', 'ray up') or check the address") from None
 
 
 def import_ray() -> Any:
@@ -132,10 +150,16 @@ def reconstruct_on_ray(captures: Sequence[str | Path], out: str | Path, *, addre
     started_here = not ray.is_initialized()
     if started_here:
         if address is None:
-            ray.init(num_cpus=num_cpus, include_dashboard=False, object_store_memory=LOCAL_OBJECT_STORE_BYTES,
-                     logging_level="warning")
+            # "local": always a fresh Ray of our own, never a cluster an earlier `ray start` left behind.
+            ray.init(address="local", num_cpus=num_cpus, include_dashboard=False,
+                     object_store_memory=LOCAL_OBJECT_STORE_BYTES, logging_level="warning")
         else:
-            ray.init(address=address, logging_level="warning")
+            _check_reachable(address)
+            try:
+                ray.init(address=address, logging_level="warning")
+            except (ConnectionError, RuntimeError) as exc:
+                raise ExecutorError(f"--executor ray:{address}: cannot join the Ray cluster there ({exc}); a cluster "
+                                    "with token authentication also needs RAY_AUTH_MODE=token and its token") from None
     try:
         return _run(ray, [_Job(str(c), o) for c, o in zip(captures, outs)], threads, progress, keep_work, kwargs)
     finally:

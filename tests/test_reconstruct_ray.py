@@ -28,6 +28,10 @@ def test_executor_names_and_a_clear_error_without_ray(monkeypatch) -> None:
     assert parse_executor("ray:ray://head:10001") == ("ray", "ray://head:10001")
     with pytest.raises(ExecutorError, match="local | ray | ray:ADDRESS"):
         parse_executor("dask")
+    from multiview.reconstruct_ray import _check_reachable
+
+    with pytest.raises(ExecutorError, match="nothing answers there"):
+        _check_reachable("127.0.0.1:1")  # no cluster: refused at once, not after Ray's minutes of retries
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError, as where it is not installed
     with pytest.raises(ExecutorError, match=r"pip install 'mvfuse\[ray\]'"):
         import_ray()
@@ -36,7 +40,8 @@ def test_executor_names_and_a_clear_error_without_ray(monkeypatch) -> None:
 @pytest.fixture(scope="module")
 def ray_session():
     ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=128 * 2**20, logging_level="warning")
+    ray.init(address="local", num_cpus=2, include_dashboard=False, object_store_memory=128 * 2**20,
+             logging_level="warning")
 
     def _import_pipeline() -> bool:  # nested: Ray ships it by value (the workers cannot import tests/)
         import multiview.reconstruct  # noqa: F401 - torch and the pipeline: most of a worker's start-up
