@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from multiview.cli import add_subcommand
+from multiview.cli import add_runtime_argument, add_subcommand
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,6 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rig", help="rig file overriding the capture's (any format 'mvfuse rig convert' reads)")
     p.add_argument("--body", help="body model file (default: the one the weights were trained for, the stand-in)")
     p.add_argument("--model", default="default", help="fusion weights: 'default' (shipped) or a checkpoint folder/file")
+    add_runtime_argument(p)
     p.add_argument("--mhr-mapping", help="MHR captures with a body other than the stand-in: its MHR map "
                    "(mhr2smpl_mapping.npz from the public MHR repository for SMPL); default: the shipped MHR -> stand-in map")
     p.add_argument("--mhr-mesh", help="MHR captures: mhr_face_mask.ply from the public MHR repository")
@@ -97,7 +98,7 @@ def _run(args: argparse.Namespace) -> int:
 
     executor, address = parse_executor(args.executor)
     cfg = _config(args)
-    kw = dict(rig=args.rig, body=args.body, model=args.model, config=cfg, keep_work=args.keep_chunks,
+    kw = dict(rig=args.rig, body=args.body, model=args.model, runtime=args.runtime, config=cfg, keep_work=args.keep_chunks,
               mhr_mapping=args.mhr_mapping, mhr_mesh=args.mhr_mesh)
     if executor == "ray":
         from multiview.reconstruct_ray import reconstruct_on_ray
