@@ -14,9 +14,11 @@ Stages (see ``docs/reconstruction.md``):
    atomically to ``<work>/chunk_NNNNNN.npz``; ``<work>/manifest.json`` records a key of
    everything that determines the result (capture, rig, body, weights, settings), so a run
    that was interrupted resumes with the chunks already done and gives the identical result.
-   Chunks are independent: ``workers > 1`` fuses them in local processes.
-4. **Track** identities over the whole timeline (:class:`multiview.association.Tracker`),
-   **smooth** and fill short gaps (:mod:`multiview.smoothing`), and write the
+   Chunks are independent: ``workers > 1`` fuses them in local processes, and
+   :mod:`multiview.reconstruct_ray` as Ray tasks.
+4. **Track** identities over the whole timeline (:class:`multiview.association.Tracker`; tracks
+   shorter than ``min_track_s`` merged into the track they continue or dropped,
+   :func:`multiview.association.resolve_fragments`), **smooth** and fill short gaps (:mod:`multiview.smoothing`), and write the
    :class:`~multiview.result.Result` (never NaN; invalid frames are zeros with ``valid``
    False). Problems (bad frames, missing cameras, unmatched or disordered timestamps,
    long gaps) are reported once each with counts and stored in the result's metadata.
@@ -43,16 +45,31 @@ from calib.rig import Rig
 from fusion_model.body import BodyModel
 from fusion_model.checkpoint import DEFAULT, WEIGHTS_DIR, load_fusion_model
 from fusion_model.fusion import FusionModel
-from multiview.association import DEFAULT_MAX_COST, Rays, Tracker
+from multiview.association import DEFAULT_MAX_COST, Rays, Tracker, resolve_fragments
 from multiview.bridge import TopologyBridge
-from multiview.capture import Capture, CaptureError, read_capture
+from multiview.capture import Capture, CaptureError, cameras_not_in_rig, read_capture
+from multiview.capture.layout import packed_path
 from multiview.pipeline import FrameArrays, FusedRows, FusionPipeline
+from multiview.problem_log import ProblemLog, frame_ranges
 from multiview.result import Result
 from multiview.smoothing import DEFAULT_MAX_GAP, DEFAULT_WINDOW_S, smooth_result
 from multiview.sync import FrameMatch, estimate_offsets, match_frames
 
-WORK_FORMAT = "mvfuse-reconstruct-work"
+WORK_FORMAT = "mvfuse-reconstruct-work-2"  # 2: chunk files name the places of their problems
 SYNC_MODES = ("auto", "timestamps")
+
+
+def result_path(out: str | Path) -> Path:
+    """The file a result written to ``out`` lands in: ``out`` itself when it ends in ``.npz``, else
+    ``out`` + ``.npz`` (what ``numpy.savez`` does; reports give this path, never the one asked)."""
+    out = Path(out)
+    return out if out.name.endswith(".npz") else out.with_name(out.name + ".npz")
+
+
+def default_work_dir(out: str | Path) -> Path:
+    """The chunk folder of a result written to ``out``: ``<result>.work`` beside it."""
+    res = result_path(out)
+    return res.with_name(res.name + ".work")
 
 
 class ReconstructError(ValueError):
@@ -71,7 +88,9 @@ class ReconstructConfig:
         max_cost: association threshold, metres.
         track_distance: metres a person may move between frames and keep its id.
         track_missing_s: seconds an unseen person keeps its id.
-        min_track_frames: tracks with fewer frames are dropped (a ghost detection, not a person).
+        min_track_s: seconds of frames a track needs to be a person (capped at half the timeline, so
+            a short recording keeps its people); shorter fragments are merged into the track they
+            continue or dropped as spurious, and reported (:func:`multiview.association.resolve_fragments`).
         smooth_window_s: smoothing window in seconds (0: no smoothing; gaps are still filled).
         max_gap: longest gap (frames) filled by interpolation.
         batch_size: people per network call.
@@ -85,7 +104,7 @@ class ReconstructConfig:
     max_cost: float = DEFAULT_MAX_COST
     track_distance: float = 0.6
     track_missing_s: float = 1.0
-    min_track_frames: int = 3
+    min_track_s: float = 0.5
     smooth_window_s: float = DEFAULT_WINDOW_S
     max_gap: int = DEFAULT_MAX_GAP
     batch_size: int = 4096
@@ -96,6 +115,8 @@ class ReconstructConfig:
             raise ValueError(f"sync must be one of {SYNC_MODES}, got '{self.sync}'")
         if self.chunk_frames < 1:
             raise ValueError(f"chunk_frames must be >= 1, got {self.chunk_frames}")
+        if not self.min_track_s >= 0:
+            raise ValueError(f"min_track_s must be >= 0 seconds, got {self.min_track_s}")
 
 
 @dataclass
@@ -188,7 +209,7 @@ class Reconstruction:
 
     Args:
         capture_dir: the capture directory.
-        out: the result ``.npz`` to write.
+        out: the result file to write (``.npz`` is appended when it does not end so; :func:`result_path`).
         rig: a rig file overriding the capture's (any format ``calib.io.load_rig`` reads).
         body: body model file (default: the one the weights were trained for, the stand-in).
         model: fusion weights (``"default"``: the shipped weights).
@@ -200,6 +221,11 @@ class Reconstruction:
             estimation of ``sync="auto"``.
         mmap: packed captures: memory-map (bounded memory, frames read as chunks need them);
             ``False`` reads everything up front.
+        prepare_work: check (and if stale, clear) and create the chunk folder; ``False`` for a
+            worker that only computes chunks (:meth:`compute_chunk`) for a driver that writes them.
+        model_cache: a dict shared by the reconstructions of one run: models loaded once per
+            (body, weights, bridge) instead of once per capture (read-only use; files must not change
+            during the run).
     """
 
     def __init__(self, capture_dir: str | Path, out: str | Path, *, rig: str | Path | None = None,
@@ -207,33 +233,53 @@ class Reconstruction:
                  config: ReconstructConfig = ReconstructConfig(), work_dir: str | Path | None = None,
                  mhr_mapping: str | Path | None = None, mhr_mesh: str | Path | None = None,
                  offsets: dict[str, float] | None = None, mmap: bool = True, progress: bool = False,
-                 runtime: str = "torch") -> None:
+                 runtime: str = "torch", prepare_work: bool = True, model_cache: dict | None = None) -> None:
         self.args = dict(capture_dir=str(capture_dir), out=str(out), rig=None if rig is None else str(rig),
                          body=None if body is None else str(body), model=str(model), runtime=runtime, config=config,
                          work_dir=None if work_dir is None else str(work_dir),
                          mhr_mapping=None if mhr_mapping is None else str(mhr_mapping),
                          mhr_mesh=None if mhr_mesh is None else str(mhr_mesh), offsets=offsets)
         self.config = config
-        self.out = Path(out)
-        self.work = Path(work_dir) if work_dir is not None else self.out.with_name(self.out.name + ".work")
+        self.out = result_path(out)
+        self.work = Path(work_dir) if work_dir is not None else default_work_dir(self.out)
         self.notes: list[str] = []  # problems whose line carries its own counts
-        self.counts: Counter = Counter()  # problems counted here
+        self.log = ProblemLog()  # problems counted here, with the file and frame of the first few
         self.capture = read_capture(capture_dir, mmap=mmap, load_rig=rig is None, progress=progress)
         self.rig = self._rig(rig)
-        self.models = load_models(self.capture, body=body, model=model, mhr_mapping=mhr_mapping, mhr_mesh=mhr_mesh,
-                                  runtime=runtime)
+        # One process reconstructing many captures (Ray's driver and workers) loads each model once.
+        mkey = (self.args["body"], self.args["model"], runtime, self.args["mhr_mapping"], self.args["mhr_mesh"],
+                self.capture.meta.topology, self.capture.meta.num_vertices)
+        if model_cache is not None and mkey in model_cache:
+            self.models = model_cache[mkey]
+        else:
+            self.models = load_models(self.capture, body=body, model=model, mhr_mapping=mhr_mapping, mhr_mesh=mhr_mesh,
+                                      runtime=runtime)
+            if model_cache is not None:
+                model_cache[mkey] = self.models
         self.pipeline = FusionPipeline(self.rig, self.models.fusion, self.models.bridge,
                                        max_cost=config.max_cost, batch_size=config.batch_size)
         for b in self.capture.bad:
-            self.counts[f"camera '{b.camera}': unusable prediction ({b.key or 'file'}: {b.reason})"] += 1
+            where = self._relative(b.file) + ("" if b.frame is None else f" frame {b.frame}")
+            self.log.add(f"camera '{b.camera}': unusable prediction ({b.key or 'file'}: {b.reason})", 1, [where])
         self.match = self._sync(offsets)
         self.notes.extend(self.match.problems())
         T = self.match.num_frames
         self.num_chunks = (T + config.chunk_frames - 1) // config.chunk_frames
         self.key = self._key()
-        self._prepare_work()
+        if prepare_work:  # False on a worker that only computes chunks for a driver that writes them
+            self._prepare_work()
 
     # ------------------------------------------------------------------ setup
+    def _relative(self, path: str | Path) -> str:
+        """``path`` relative to the capture folder when inside it (shorter problem lines), else as given."""
+        root = self.capture.root
+        if root is not None:
+            try:
+                return str(Path(path).resolve().relative_to(root.resolve()))
+            except ValueError:
+                pass
+        return str(path)
+
     def _rig(self, rig: str | Path | None) -> Rig:
         from calib.io import load_rig
 
@@ -243,6 +289,8 @@ class Reconstruction:
         if full is None:
             raise ReconstructError(f"{where}: the capture names no rig (key 'rig'); pass --rig RIG "
                                    "(calibrated reconstruction needs the cameras' poses)")
+        # One policy for the capture's own rig and --rig: cameras it lacks are left out, and said so.
+        rig_file = str(rig) if rig is not None else str(cap.root / str(cap.meta.rig))
         names = [n for n in cap.camera_names if n in full.names]
         if self.config.cameras is not None:
             unknown = [n for n in self.config.cameras if n not in names]
@@ -250,10 +298,9 @@ class Reconstruction:
                 raise ReconstructError(f"{where}: cameras {unknown} asked for are not in both the capture "
                                        f"{cap.camera_names} and the rig {full.names}")
             names = [n for n in names if n in self.config.cameras]
-        for n in cap.camera_names:
-            if n not in full.names:
-                self.notes.append(f"camera '{n}': not in the rig {full.names}; its {cap.tracks[n].num_frames} "
-                                  "frame(s) left out")
+        for n in cameras_not_in_rig(cap.camera_names, full):
+            self.notes.append(f"camera '{n}': not in the rig {rig_file} (it has {full.names}); its "
+                              f"{cap.tracks[n].num_frames} frame(s) left out")
         if not names:
             raise ReconstructError(f"{where}: none of the capture's cameras {cap.camera_names} is in the rig "
                                    f"{rig or cap.meta.rig} (it has {full.names}); check the camera names")
@@ -334,8 +381,8 @@ class Reconstruction:
             os.replace(tmp, manifest)
 
     def problems(self) -> list[str]:
-        """Every problem met so far, one line each, with counts."""
-        return list(dict.fromkeys(self.notes)) + [f"{k}: {n}" for k, n in sorted(self.counts.items()) if n]
+        """Every problem met so far, one line each, with counts and the file and frame of the first few."""
+        return list(dict.fromkeys(self.notes)) + self.log.lines()
 
     # ----------------------------------------------------------------- chunks
     def chunk_path(self, i: int) -> Path:
@@ -363,24 +410,53 @@ class Reconstruction:
             valid[have] = np.asarray(tr.valid[rows])
         return pts, valid
 
+    def _camera_file(self, camera: str) -> str:
+        """Where a camera's predictions live, relative to the capture (for problem lines)."""
+        if self.capture.meta.layout == "packed" and self.capture.root is not None:
+            return self._relative(packed_path(self.capture.root, camera))
+        return f"cameras/{camera}"
+
     def run_chunk(self, i: int) -> Path:
         """Fuse chunk ``i`` and write its file atomically; returns the path."""
+        return self.write_chunk(i, self.compute_chunk(i))
+
+    def chunk_frames(self, i: int) -> int:
+        """Timeline slots in chunk ``i`` (the last one may be short)."""
+        cs = self.config.chunk_frames
+        return min((i + 1) * cs, self.match.num_frames) - i * cs
+
+    def write_chunk(self, i: int, arrays: dict[str, np.ndarray]) -> Path:
+        """Write chunk ``i``'s arrays (from :meth:`compute_chunk`) atomically; returns the path."""
+        path = self.chunk_path(i)
+        tmp = path.with_name(path.stem + ".tmp.npz")
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+        return path
+
+    def compute_chunk(self, i: int) -> dict[str, np.ndarray]:
+        """Fuse chunk ``i``: the arrays of its chunk file (start slot, fused rows, problems)."""
         cs = self.config.chunk_frames
         a, b = i * cs, min((i + 1) * cs, self.match.num_frames)
+        log = ProblemLog()
         pts, valid = [], []
         for c, n in enumerate(self.rig.names):
-            p, v = self._read(n, self.match.index[a:b, c])
+            rows = self.match.index[a:b, c]
+            p, v = self._read(n, rows)
+            # Dropped here rather than by the pipeline so that the line names the file and frame.
+            bad = v & ~np.isfinite(p.reshape(*v.shape, -1)).all(axis=-1)
+            if bad.any():
+                ids = self.capture.tracks[n].frame_ids[rows[bad.any(axis=1)]]
+                log.add(f"camera '{n}': detections with NaN/inf points (dropped)", int(bad.sum()),
+                        [f"{self._camera_file(n)} frame {f}" for f in ids[:3]])
+                v &= ~bad
+                p[bad] = 0.0
             pts.append(p)
             valid.append(v)
         before = Counter(self.pipeline.report.counts)
-        rows = self.pipeline.fuse_batch(FrameArrays(pts, valid))
-        delta = self.pipeline.report.counts - before
-        path = self.chunk_path(i)
-        tmp = path.with_name(path.stem + ".tmp.npz")
-        np.savez(tmp, start=np.int64(a), problem_keys=np.array(list(delta), dtype=str),
-                 problem_counts=np.array(list(delta.values()), dtype=np.int64), **rows.to_arrays())
-        os.replace(tmp, path)
-        return path
+        fused = self.pipeline.fuse_batch(FrameArrays(pts, valid))
+        for what, count in (self.pipeline.report.counts - before).items():
+            log.add(what, count)
+        return {"start": np.int64(a), **log.to_arrays(), **fused.to_arrays()}
 
     def run(self, *, workers: int = 1, progress: bool = True) -> tuple[int, float, int]:
         """Fuse every pending chunk; returns (chunks reused, fusion seconds, frames fused).
@@ -390,22 +466,30 @@ class Reconstruction:
         """
         todo = self.pending()
         reused = self.num_chunks - len(todo)
-        cs = self.config.chunk_frames
-        frames = sum(min((i + 1) * cs, self.match.num_frames) - i * cs for i in todo)
+        frames = sum(self.chunk_frames(i) for i in todo)
         bar = tqdm(total=self.match.num_frames, initial=self.match.num_frames - frames, unit="frame",
                    desc="reconstruct", disable=not progress, leave=False)
         t0 = time.perf_counter()
         if workers <= 1 or len(todo) <= 1:
             for i in todo:
                 self.run_chunk(i)
-                bar.update(min((i + 1) * cs, self.match.num_frames) - i * cs)
+                bar.update(self.chunk_frames(i))
         else:
             threads = max(1, (os.cpu_count() or 1) // workers)
-            with ProcessPoolExecutor(workers, initializer=_worker_init, initargs=({**self.args, "offsets": self.offsets}, threads)) as pool:
+            with ProcessPoolExecutor(workers, initializer=_worker_init, initargs=(self.worker_args(), threads)) as pool:
                 for i in pool.map(_worker_chunk, todo):
-                    bar.update(min((i + 1) * cs, self.match.num_frames) - i * cs)
+                    bar.update(self.chunk_frames(i))
         bar.close()
         return reused, time.perf_counter() - t0, frames
+
+    def worker_args(self) -> dict:
+        """Keyword arguments that rebuild this reconstruction elsewhere (another process or machine)
+        without estimating the clock offsets again: the same chunks, the same key."""
+        return {**self.args, "offsets": self.offsets}
+
+    def report(self, result: Result, problems: list[str], reused: int, seconds: float,
+               frames: int) -> "ReconstructionReport":
+        return ReconstructionReport(result, self.out, problems, self.offsets, self.num_chunks, reused, seconds, frames)
 
     # ----------------------------------------------------------------- finish
     def load_rows(self) -> FusedRows:
@@ -418,8 +502,7 @@ class Reconstruction:
             with np.load(self.chunk_path(i)) as z:
                 parts.append(FusedRows(**{f: z[f] for f in FusedRows.FIELDS}))
                 starts.append(int(z["start"]))
-                for k, v in zip(z["problem_keys"], z["problem_counts"]):
-                    self.counts[str(k)] += int(v)
+                self.log.merge(ProblemLog.from_arrays(z))
         return FusedRows.concat(parts, starts)
 
     def assemble(self, rows: FusedRows) -> Result:
@@ -428,14 +511,8 @@ class Reconstruction:
         ts = self.match.timestamps
         tracker = Tracker(max_distance=cfg.track_distance, max_missing_s=cfg.track_missing_s)
         FusionPipeline.track(rows, ts, tracker, self.rig)
-        ids, counts = np.unique(rows.person_id, return_counts=True)
-        short = ids[counts < cfg.min_track_frames]
-        if short.size:
-            drop = np.isin(rows.person_id, short)
-            self.notes.append(f"{short.size} track(s) shorter than {cfg.min_track_frames} frames dropped as spurious "
-                              f"({int(drop.sum())} person-frame(s))")
-            rows = FusedRows(**{f: getattr(rows, f)[~drop] for f in FusedRows.FIELDS})
-            ids = ids[counts >= cfg.min_track_frames]
+        rows = self._resolve_fragments(rows)
+        ids = np.unique(rows.person_id)
         P, T, C, S = len(ids), self.match.num_frames, len(self.rig), self.models.body.num_betas
         col = np.searchsorted(ids, rows.person_id)
         z = np.zeros
@@ -455,6 +532,36 @@ class Reconstruction:
                 "offsets_s": json.dumps(self.offsets)}
         return Result(ts, tuple(self.rig.names), ids.astype(np.int64), valid, single, go, bp, betas, transl,
                       joints, vw, body.kind, body.fingerprint, float(self.match.fps), meta)
+
+    def min_track_frames(self) -> int:
+        """Rows a track needs to be a person: ``min_track_s`` at the timeline rate, at most half the timeline."""
+        n = int(np.ceil(self.config.min_track_s * self.match.fps - 1e-9))
+        return max(1, min(n, self.match.num_frames // 2))
+
+    def _resolve_fragments(self, rows: FusedRows) -> FusedRows:
+        """Merge tracks shorter than :meth:`min_track_frames` into the track they continue, or drop them."""
+        cfg, fps = self.config, float(self.match.fps)
+        need = self.min_track_frames()
+        ids, frag = resolve_fragments(rows.person_id, rows.frame, rows.joints[:, 0],
+                                      FusionPipeline.ray_origins(rows, self.rig), min_frames=need,
+                                      max_distance=cfg.track_distance,
+                                      max_gap_frames=int(round(cfg.track_missing_s * fps)))
+        short = f"shorter than {need} frame(s) ({need / fps:.2f} s, --min-track)"
+        if frag.merged:
+            n = int(np.isin(rows.person_id, list(frag.merged)).sum())
+            pairs = ", ".join(f"{a}->{b}" for a, b in list(frag.merged.items())[:5])
+            self.notes.append(f"{len(frag.merged)} track(s) {short} merged into the track they continue "
+                              f"({n} person-frame(s); ids {pairs}{', ...' if len(frag.merged) > 5 else ''})")
+        if frag.dropped:
+            drop = ids < 0
+            where = frame_ranges(rows.frame[drop])
+            self.notes.append(f"{len(frag.dropped)} track(s) {short} dropped as spurious: {int(drop.sum())} "
+                              f"person-frame(s) that duplicate or lie apart from every person (timeline frames "
+                              f"{', '.join(where[:5])}{', ...' if len(where) > 5 else ''})")
+            rows = FusedRows(**{f: getattr(rows, f)[~drop] for f in FusedRows.FIELDS})
+            ids = ids[~drop]
+        rows.person_id[:] = ids
+        return rows
 
     def finish(self, *, keep_work: bool = False, write: bool = True) -> tuple[Result, list[str]]:
         """Track, smooth, write the result; returns it and the problems (one line each, with counts)."""
@@ -506,26 +613,40 @@ def reconstruct(capture_dir: str | Path, out: str | Path, *, rig: str | Path | N
                          mhr_mapping=mhr_mapping, mhr_mesh=mhr_mesh, progress=progress, runtime=runtime)
     reused, seconds, frames = rec.run(workers=workers, progress=progress)
     result, problems = rec.finish(keep_work=keep_work)
-    return ReconstructionReport(result, rec.out, problems, rec.offsets, rec.num_chunks, reused, seconds, frames)
+    return rec.report(result, problems, reused, seconds, frames)
+
+
+def failure(capture: str | Path, out: str | Path, exc: BaseException) -> dict:
+    """The summary of a capture that failed: its folder, the result it did not write, the reason."""
+    return {"capture": str(capture), "result": None, "intended_result": str(result_path(out)),
+            "error": f"{type(exc).__name__}: {exc}"}
 
 
 def _one(job: tuple[str, str, dict]) -> dict:
     capture_dir, out, kw = job
-    return reconstruct(capture_dir, out, progress=False, **kw).summary()
+    try:
+        return {"capture": capture_dir, **reconstruct(capture_dir, out, progress=False, **kw).summary()}
+    except Exception as exc:  # noqa: BLE001 - one bad recording must not stop the others; its reason is reported
+        return failure(capture_dir, out, exc)
+
+
+def result_paths(captures: Sequence[str | Path], out_dir: str | Path) -> list[Path]:
+    """``out_dir/<capture folder name>.npz`` per capture; refuses names that would collide."""
+    names = [Path(c).resolve().name for c in captures]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise ValueError(f"captures share folder names {dupes}: their results would collide in {out_dir}")
+    return [Path(out_dir) / f"{n}.npz" for n in names]
 
 
 def reconstruct_many(captures: Sequence[str | Path], out_dir: str | Path, *, workers: int = 1,
                      **kwargs: object) -> list[dict]:
     """Reconstruct several captures into ``out_dir/<capture name>.npz``, ``workers`` at a time (local processes).
 
-    Returns each run's :meth:`ReconstructionReport.summary`, in the order given.
+    Returns each run's :meth:`ReconstructionReport.summary` (plus ``capture``), in the order given;
+    a capture that failed gives :func:`failure`'s dict (``error``: the reason) and the others go on.
     """
-    out_dir = Path(out_dir)
-    names = [Path(c).resolve().name for c in captures]
-    dupes = sorted({n for n in names if names.count(n) > 1})
-    if dupes:
-        raise ValueError(f"captures share folder names {dupes}: their results would collide in {out_dir}")
-    jobs = [(str(c), str(out_dir / f"{n}.npz"), dict(kwargs)) for c, n in zip(captures, names)]
+    jobs = [(str(c), str(o), dict(kwargs)) for c, o in zip(captures, result_paths(captures, out_dir))]
     if workers <= 1:
         return [_one(j) for j in jobs]
     with ProcessPoolExecutor(workers, initializer=torch.set_num_threads,
@@ -534,4 +655,5 @@ def reconstruct_many(captures: Sequence[str | Path], out_dir: str | Path, *, wor
 
 
 __all__ = ["ReconstructConfig", "ReconstructionReport", "Reconstruction", "ReconstructError", "reconstruct",
-           "reconstruct_many", "load_models", "Models", "CaptureError"]
+           "reconstruct_many", "load_models", "Models", "CaptureError", "result_path", "result_paths",
+           "default_work_dir", "failure"]
