@@ -1,4 +1,5 @@
-"""The per-tick bound on published motion: closed-form steps, whole-body blending, and the replay faults."""
+"""The per-tick bound on published motion: closed-form steps of the root, its turn and the pose (each
+bounded apart), noise that passes unflagged, and the replay faults."""
 
 from __future__ import annotations
 
@@ -23,11 +24,21 @@ from multiview.teleop.sources import ReplayFaults
 from multiview.teleop.subscriber import StreamSubscriber
 
 
-def _body(x: float, yaw: float = 0.0, pid: int = 0) -> PersonState:
-    q = Rotation.from_rotvec([0, 0, yaw]).as_quat(scalar_first=True)
-    joints = np.linspace(0, 0.7, 24)[:, None] * [0.1, 0.2, 1.0] + [x, 0.0, 0.9]
-    return PersonState(pid, joints[0].copy(), q, np.array([x, 0, 0]), joints, np.zeros((21, 3)), np.zeros(10),
-                       np.array([0.5, 0.5]))
+LOCAL = np.linspace(0, 0.7, 24)[:, None] * [0.1, 0.2, 1.0]  # m: joints relative to the root, root frame
+
+
+def _body(x: float, yaw: float = 0.0, pid: int = 0, local: np.ndarray = LOCAL, y: float = 0.0) -> PersonState:
+    """A body with its root at ``(x, y, 0.9)``, turned ``yaw`` about z, joints at ``local`` in the root's frame."""
+    rot = Rotation.from_rotvec([0, 0, yaw])
+    root = np.array([x, y, 0.9])
+    joints = root + rot.apply(local)
+    return PersonState(pid, joints[0].copy(), rot.as_quat(scalar_first=True), root - [0, 0, 0.9], joints,
+                       np.zeros((21, 3)), np.zeros(10), np.array([0.5, 0.5]))
+
+
+def _local(p: PersonState) -> np.ndarray:
+    """Joints relative to the root in the root's frame, ``[24, 3]`` m (an independent inverse of ``_body``)."""
+    return Rotation.from_quat(p.root_quat_wxyz, scalar_first=True).inv().apply(p.joints - p.root_position)
 
 
 def test_a_jump_is_closed_in_steps_of_the_bound():
@@ -68,28 +79,103 @@ def test_a_person_absent_for_a_tick_comes_back_unbounded():
     lim((_body(0.0, pid=0),))  # person 1 dropped (after the publisher's hold)
     back = lim((_body(0.0, pid=0), _body(2.0, pid=1)))
     assert back[1].root_position[0] == 2.0 and not back[1].blending
-    with pytest.raises(ValueError, match=">= 0"):
-        StepLimit(max_step_m=-1.0)
+    for bad in ({"max_step_m": -1.0}, {"max_joint_step_m": -0.1}):
+        with pytest.raises(ValueError, match=">= 0"):
+            StepLimit(**bad)
+
+
+def test_noise_level_motion_is_never_flagged():
+    """A body walking at 2 m/s and turning 400 deg/s (under the root bounds) with every joint jittering
+    by up to 0.2 m per tick relative to the root (under the pose bound): every tick goes out as it is,
+    although each moves some joint by far more than the root bound in the world (the old whole-body test)."""
+    rng = np.random.default_rng(0)
+    lim = StepLimiter(StepLimit(max_step_m=0.05, max_turn_rad=math.radians(10), max_joint_step_m=0.25))
+    prev, world_steps = None, []
+    for k in range(60):
+        # Jitter of at most 0.1 m about the pose: consecutive ticks differ by at most 0.2 m per joint.
+        jitter = rng.normal(size=(24, 3))
+        jitter *= rng.uniform(0, 0.1, (24, 1)) / np.linalg.norm(jitter, axis=-1, keepdims=True)
+        jitter[0] = 0.0
+        body = _body(0.04 * k, math.radians(8) * k, local=LOCAL + jitter)
+        out = lim((body,))[0]
+        assert not out.blending
+        for key, v in body.arrays().items():
+            np.testing.assert_array_equal(out.arrays()[key], v)
+        if prev is not None:
+            world_steps.append(np.max(np.linalg.norm(body.joints - prev.joints, axis=-1)))
+        prev = body
+    assert min(world_steps) > 0.05 and not lim.trips
+
+
+def test_a_limb_jump_is_spread_over_ticks_with_the_root_untouched():
+    """A re-association moves the left hand by 0.6 m and the right by 0.3 m relative to the root: the
+    pose goes one fraction for all joints (the farthest at the bound), the root does not move."""
+    lim = StepLimiter(StepLimit(max_step_m=0.05, max_turn_rad=math.radians(10), max_joint_step_m=0.25))
+    lim((_body(1.0, 0.3),))
+    jumped = LOCAL.copy()
+    jumped[22] += [0.6, 0.0, 0.0]
+    jumped[23] += [0.0, -0.3, 0.0]
+    shares, flags = [], []
+    for _ in range(5):
+        p = lim((_body(1.0, 0.3, local=jumped),))[0]
+        flags.append(p.blending)
+        np.testing.assert_allclose(p.root_position, [1.0, 0.0, 0.9], atol=1e-12)
+        # One fraction for the whole pose: every joint the same share of its own way.
+        share = (_local(p)[22, 0] - LOCAL[22, 0]) / 0.6
+        np.testing.assert_allclose(_local(p), LOCAL + share * (jumped - LOCAL), atol=1e-12)
+        shares.append(share)
+    np.testing.assert_allclose(shares, [0.25 / 0.6, 0.5 / 0.6, 1.0, 1.0, 1.0], atol=1e-12)
+    assert flags == [True, True, False, False, False] and lim.trips == {"pose": 2}
+
+
+def test_root_and_limb_bounds_are_independent():
+    """A single-view fallback that moves the root by 0.4 m, turns it by 30 degrees and throws a hand by
+    0.5 m: the pose arrives after two ticks (at 0.25 m a tick) while the root still walks in 5 cm steps
+    and turns 10 degrees a tick; the limbs ride along with the bounded root."""
+    lim = StepLimiter(StepLimit(max_step_m=0.05, max_turn_rad=math.radians(10), max_joint_step_m=0.25))
+    lim((_body(0.0, 0.0),))
+    jumped = LOCAL.copy()
+    jumped[22] += [0.0, 0.0, -0.5]
+    target = _body(0.0, math.radians(30), local=jumped, y=0.4)
+    for k in range(1, 10):
+        p = lim((target,))[0]
+        np.testing.assert_allclose(p.root_position, [0.0, min(0.05 * k, 0.4), 0.9], atol=1e-12)
+        np.testing.assert_allclose(Rotation.from_quat(p.root_quat_wxyz, scalar_first=True).as_rotvec(),
+                                   [0, 0, math.radians(min(10 * k, 30))], atol=1e-12)
+        np.testing.assert_allclose(_local(p), LOCAL + min(0.5 * k, 1.0) * (jumped - LOCAL), atol=1e-12)
+        np.testing.assert_allclose(p.transl, p.root_position - [0, 0, 0.9], atol=1e-12)
+        assert p.blending == (k < 8)
+    assert lim.trips == {"root": 7, "turn": 2, "pose": 1}
+    # Each bound alone: lifting the pose bound lets the hand arrive at once, the root still bounded.
+    free = StepLimiter(StepLimit(max_step_m=0.05, max_turn_rad=0.0, max_joint_step_m=0.0))
+    free((_body(0.0, 0.0),))
+    p = free((target,))[0]
+    np.testing.assert_allclose(_local(p), jumped, atol=1e-12)
+    np.testing.assert_allclose(p.root_position, [0.0, 0.05, 0.9], atol=1e-12)
+    assert free.trips == {"root": 1}
 
 
 SINGLE_VIEW_BIAS = np.array([0.4, 0.0, 0.0])  # m: a one-camera estimate off by 0.4 m, as in the teleop demo
+SINGLE_VIEW_HANDS = np.array([0.0, 0.5, 0.0])  # m: and its hands (joints 22, 23) off by 0.5 m more
 
 
 def biased_fuse(views: Sequence[Sequence[View]], timestamp: float) -> list:
-    """The runtime tests' fuser, with a single-view fallback 0.4 m off the two-view estimate."""
+    """The runtime tests' fuser, with a single-view fallback 0.4 m off the two-view estimate (the hands 0.5 m more)."""
     people = test_fuse(views, timestamp)
     if people and people[0].single_view:
         p = people[0]
+        joints = p.joints + SINGLE_VIEW_BIAS
+        joints[22:] += SINGLE_VIEW_HANDS
         people = [replace(p, root_position=p.root_position + SINGLE_VIEW_BIAS, transl=p.transl + SINGLE_VIEW_BIAS,
-                          joints=p.joints + SINGLE_VIEW_BIAS)]
+                          joints=joints)]
     return people
 
 
 def test_view_drop_out_and_in_never_jumps_the_published_body():
-    """The right camera drops out for 0.6 s (single-view fallback, 0.4 m off) and comes back."""
+    """The right camera drops out for 0.6 s (single-view fallback, 0.4 m off, the hands 0.5 m more) and comes back."""
     sources, lookups = replay_setup(2.2, {"right": ReplayFaults(stalls=((0.8, 0.6),))})
     cfg = RuntimeConfig(filter=None, stall_s=0.2)
-    limit = StepLimit(max_step_m=0.05)
+    limit = StepLimit(max_step_m=0.05, max_joint_step_m=0.2)
     pub = StreamPublisher(PoseBuffer(cfg.stale_after_s, cfg.hold_s), "tcp://127.0.0.1:*", rate_hz=50, lag_s=0.06,
                           camera_names=CAMS, step_limit=limit)
     rt = TeleopRuntime(sources, ReplayEstimator(lookups), biased_fuse, pub, cfg)
@@ -104,9 +190,15 @@ def test_view_drop_out_and_in_never_jumps_the_published_body():
     sub.close()
     msgs = [r.message for r in got]
     assert msgs and sum(m.single_view for m in msgs) > 10  # the fallback happened
-    steps = [np.max(np.linalg.norm(b.people[0].joints - a.people[0].joints, axis=-1))
-             for a, b in zip(msgs, msgs[1:]) if a.people and b.people and b.seq == a.seq + 1]
-    assert len(steps) > 80 and max(steps) <= limit.max_step_m + 1e-9
+    pairs = [(a.people[0], b.people[0]) for a, b in zip(msgs, msgs[1:]) if a.people and b.people and b.seq == a.seq + 1]
+    root_steps = [np.linalg.norm(b.root_position - a.root_position) for a, b in pairs]
+    pose_steps = [np.max(np.linalg.norm((b.joints - b.root_position) - (a.joints - a.root_position), axis=-1))
+                  for a, b in pairs]  # the root does not turn here: its frame is the world's
+    assert len(pairs) > 80 and max(root_steps) <= limit.max_step_m + 1e-9
+    assert max(pose_steps) <= limit.max_joint_step_m + 1e-9
+    # Each bound did work at both transitions (how many ticks each trips depends on where the ticks
+    # fall in the interpolated frame interval; the steps above bound them).
+    assert rt.publisher.limiter.trips["root"] >= 10 and rt.publisher.limiter.trips["pose"] >= 2
     # Both transitions were limited: blending after the drop-out and after the drop-in ...
     blend_seq = [m.seq for m in msgs if m.blending]
     single_seq = [m.seq for m in msgs if m.single_view]

@@ -114,7 +114,8 @@ def test_stream_matches_reconstruct(capture_and_model, tmp_path):
     result = reconstruct(cap, tmp_path / "rec", model=model, progress=False,
                          config=ReconstructConfig(sync="timestamps", smooth_window_s=0.0)).result
     # Unfiltered, interpolating, unbounded: the stream is the offline per-frame fusion, interpolated in time.
-    got, summary = _teleop(cap, model, ["--no-filter", "--mode", "interpolate", "--max-step", "0", "--max-turn", "0"])
+    got, summary = _teleop(cap, model, ["--no-filter", "--mode", "interpolate", "--max-step", "0", "--max-turn", "0",
+                                     "--max-joint-step", "0"])
     # A pause of the whole (shared) machine shows as a camera stall and a publisher resync; the
     # runtime reports both and carries on. Any other fault is a failure.
     assert set(summary["faults"]) <= {"camera_stalled:cam0", "camera_stalled:cam1", "publish_overrun"}, summary["faults"]

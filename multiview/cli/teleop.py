@@ -61,7 +61,8 @@ def config_from_args(args: argparse.Namespace):  # noqa: ANN201 - multiview.tele
         fusion=FusionConfig(runtime=args.runtime, model=args.model, body=args.body, mhr_mapping=args.mhr_mapping,
                             mhr_mesh=args.mhr_mesh),
         publish=PublishConfig(args.publish, args.protocol, args.rate, args.lag, args.person, mode=args.mode,
-                              horizon_s=args.horizon, max_step_m=args.max_step, max_turn_deg=args.max_turn),
+                              horizon_s=args.horizon, max_step_m=args.max_step, max_turn_deg=args.max_turn,
+                              max_joint_step_m=args.max_joint_step),
         runtime=RuntimeConfig(tolerance_s=args.tolerance, stale_after_s=args.stale_after, hold_s=args.hold,
                               filter=filt),
         record=args.record is not None,
@@ -75,6 +76,40 @@ def _calibrated(cal) -> None:  # noqa: ANN001 - multiview.teleop.autorig.Calibra
           f"scale from {r.scale_source}, "
           f"up from the {r.up_source}; reprojection RMS {rms}); fusing with it now"
           + (f"; saved to {cal.path} (mvfuse view --rig {cal.path})" if cal.path else ""), file=sys.stderr, flush=True)
+
+
+def _bound(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number (0: no bound), got {text!r}") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 (0: no bound), got {text!r}")
+    return value
+
+
+def add_step_limit_arguments(g: argparse._ActionsContainer) -> None:
+    """``--max-step``, ``--max-turn``, ``--max-joint-step``: the publisher's per-tick bound
+    (:class:`~multiview.teleop.motion.StepLimit`; shared with ``mvfuse bench publish``)."""
+    import math
+
+    from multiview.teleop.motion import StepLimit
+
+    d = StepLimit()
+    g.add_argument("--max-step", type=_bound, default=d.max_step_m, metavar="METRES",
+                   help=f"the most the published root (pelvis) moves per tick (default {d.max_step_m:g}: "
+                        f"{d.max_step_m * 50:g} m/s at 50 Hz); a "
+                        "farther new estimate (a view dropping in or out, a single-view fallback) is blended toward "
+                        "and flagged 'blending'; 0: no bound. E.g. mvfuse teleop --source synthetic:20 --max-step 0.03")
+    g.add_argument("--max-turn", type=_bound, default=round(math.degrees(d.max_turn_rad), 9), metavar="DEGREES",
+                   help=f"the most the published root orientation turns per tick (default "
+                        f"{math.degrees(d.max_turn_rad):g}; e.g. --max-turn 20 for "
+                        "fast spins); 0: no bound")
+    g.add_argument("--max-joint-step", type=_bound, default=d.max_joint_step_m, metavar="METRES",
+                   help=f"the most any joint moves per tick relative to the root, in the root's frame (the pose; "
+                        f"default {d.max_joint_step_m:g}: above a fused pose's noise, so only a limb jump of a view change is spread "
+                        "over ticks); independent of --max-step and --max-turn; 0: no bound. "
+                        "E.g. mvfuse teleop --source synthetic:20 --max-joint-step 0.15")
 
 
 def _lag(text: str) -> float | None:
@@ -98,9 +133,6 @@ def _run(args: argparse.Namespace) -> int:
                          "sends the newest pose carried forward to the send time)")
     if not 0 <= args.horizon <= 1:
         raise ValueError(f"--horizon must be in [0, 1] s, got {args.horizon}")
-    for name, v in (("--max-step", args.max_step), ("--max-turn", args.max_turn)):
-        if v < 0:
-            raise ValueError(f"{name} must be >= 0 (0: no bound), got {v}")
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration must be > 0, got {args.duration}")
     logging.basicConfig(level=logging.WARNING, format="mvfuse teleop: %(message)s")
@@ -204,13 +236,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--tolerance", type=float, default=0.012, help="max timestamp difference within a frame set, s")
     g.add_argument("--stale-after", type=float, default=0.15, help="mark held poses stale after this many s")
     g.add_argument("--hold", type=float, default=0.5, help="report no person after this many s without a fused frame")
-    g.add_argument("--max-step", type=float, default=0.05, metavar="METRES",
-                   help="the most the published root or any joint moves per tick (default 0.05: 2.5 m/s at 50 Hz); a "
-                        "farther new estimate (a view dropping in or out, a single-view fallback) is blended toward "
-                        "and flagged 'blending'; 0: no bound. E.g. mvfuse teleop --source synthetic:20 --max-step 0.03")
-    g.add_argument("--max-turn", type=float, default=10.0, metavar="DEGREES",
-                   help="the most the published root orientation turns per tick (default 10; e.g. --max-turn 20 for "
-                        "fast spins); 0: no bound")
+    add_step_limit_arguments(g)
     g = p.add_argument_group("live filter (One Euro)")
     g.add_argument("--no-filter", action="store_true", help="stream the fused poses unfiltered")
     g.add_argument("--filter-min-cutoff", type=float, default=2.0, help="Hz at rest (default 2)")

@@ -92,7 +92,8 @@ def build_teleop(config: TeleopConfig,
     engine = PipelineEngine.load(config.fusion, src.topology)
 
     p = config.publish
-    step_limit = StepLimit(p.max_step_m, math.radians(p.max_turn_deg)) if p.max_step_m or p.max_turn_deg else None
+    step_limit = StepLimit(p.max_step_m, math.radians(p.max_turn_deg), p.max_joint_step_m)
+    step_limit = step_limit if step_limit.bounded else None
     pub = StreamPublisher(PoseBuffer(config.runtime.stale_after_s, config.runtime.hold_s),
                           p.endpoint or default_endpoint(p.protocol), rate_hz=p.rate_hz, lag_s=p.lag_s,
                           protocol=p.protocol, camera_names=tuple(names), person=p.person,

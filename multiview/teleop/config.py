@@ -105,8 +105,10 @@ class PublishConfig:
         person: SONIC protocols: the person id to send (``None``: lowest id).
         mode: ``"predict"`` (the newest fused pose carried forward to the send time) or ``"interpolate"``.
         horizon_s: predict mode: the longest prediction past the newest fused frame, seconds.
-        max_step_m, max_turn_deg: the most the published root or a joint moves (metres) and the root
-            turns (degrees) per tick; a farther estimate is blended toward and flagged; 0: no bound.
+        max_step_m, max_turn_deg, max_joint_step_m: the most the published root moves (metres), the
+            root turns (degrees) and a joint moves relative to the root (metres, root frame) per tick,
+            each bound apart (:class:`~multiview.teleop.motion.StepLimit`); a farther estimate is
+            blended toward and flagged; 0: no bound.
     """
 
     endpoint: str | None = None
@@ -118,6 +120,7 @@ class PublishConfig:
     horizon_s: float = 0.1
     max_step_m: float = 0.05
     max_turn_deg: float = 10.0
+    max_joint_step_m: float = 0.25
 
     def __post_init__(self) -> None:
         if self.rate_hz <= 0:

@@ -5,16 +5,20 @@ Positions (root, SMPL translation, joints, shape, view weights) move linearly; r
 
 The per-tick bound (:class:`StepLimiter`): a view dropping in or out, a single-view
 fallback or a re-association can move the fused body by decimetres from one fused frame
-to the next (measured: 0.4 m in the teleop demo). The publisher therefore never moves the
-published root or any joint by more than ``max_step_m`` per tick, nor turns the root by
-more than ``max_turn_rad``: when the new estimate is farther, the message carries the body
-a fraction of the way there (the same fraction for the whole body, so the skeleton stays
-whole) and is flagged ``blending``; the following ticks close the rest.
+to the next (measured: 0.4 m in the teleop demo). The publisher therefore bounds, per tick
+and person, three things apart: the root's translation (``max_step_m``), the root's turn
+(``max_turn_rad``) and the pose, i.e. every joint's position relative to the root in the
+root's own frame (``max_joint_step_m``). A bound that trips carries its part a fraction of
+the way to the new estimate (the pose by one fraction for all joints, so the skeleton stays
+whole) and flags the person ``blending``; the following ticks close the rest. The parts are
+independent on purpose: a fused pose's joint noise (several centimetres per frame at the
+hands and feet) must not slow the root a robot follows, nor a walking root the limbs.
 """
 
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -33,6 +37,13 @@ def slerp_wxyz(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
     return out.reshape(q0.shape)
 
 
+def slerp_rotvec(r0: np.ndarray, r1: np.ndarray, a: float) -> np.ndarray:
+    """Slerp of ``(*, 3)`` axis-angle rotations (rad), ``a`` as in :func:`slerp_wxyz`."""
+    q0 = Rotation.from_rotvec(np.asarray(r0, float).reshape(-1, 3)).as_quat(scalar_first=True)
+    q1 = Rotation.from_rotvec(np.asarray(r1, float).reshape(-1, 3)).as_quat(scalar_first=True)
+    return Rotation.from_quat(slerp_wxyz(q0, q1, a), scalar_first=True).as_rotvec().reshape(np.shape(r0))
+
+
 def interpolate_person(p0: PersonState, p1: PersonState, a: float) -> PersonState:
     """The body a fraction ``a`` of the way from ``p0`` to ``p1`` (flags from the nearer one).
 
@@ -40,8 +51,6 @@ def interpolate_person(p0: PersonState, p1: PersonState, a: float) -> PersonStat
     and angular velocity), which is what the predicting publisher uses.
     """
     lerp = lambda x, y: (1.0 - a) * np.asarray(x, float) + a * np.asarray(y, float)  # noqa: E731
-    pose0 = Rotation.from_rotvec(np.asarray(p0.body_pose, float)).as_quat(scalar_first=True)
-    pose1 = Rotation.from_rotvec(np.asarray(p1.body_pose, float)).as_quat(scalar_first=True)
     near = p0 if a < 0.5 else p1
     joints = lerp(p0.joints, p1.joints)
     return replace(
@@ -50,7 +59,7 @@ def interpolate_person(p0: PersonState, p1: PersonState, a: float) -> PersonStat
         root_quat_wxyz=slerp_wxyz(np.asarray(p0.root_quat_wxyz, float), np.asarray(p1.root_quat_wxyz, float), a),
         transl=lerp(p0.transl, p1.transl),
         joints=joints,
-        body_pose=Rotation.from_quat(slerp_wxyz(pose0, pose1, a), scalar_first=True).as_rotvec(),
+        body_pose=slerp_rotvec(p0.body_pose, p1.body_pose, a),
         # Shape and weights are no motion: never extrapolated.
         betas=lerp(p0.betas, p1.betas) if a <= 1 else np.asarray(p1.betas, float),
         view_weights=lerp(p0.view_weights, p1.view_weights) if a <= 1 else np.asarray(p1.view_weights, float),
@@ -65,23 +74,86 @@ def root_turn_rad(q0: np.ndarray, q1: np.ndarray) -> float:
 
 @dataclass(frozen=True)
 class StepLimit:
-    """The most the published body may move in one publisher tick (see module doc).
+    """The most the published body may move in one publisher tick (see module doc); 0: no bound.
 
     Attributes:
-        max_step_m: metres per tick, for the root and every joint (world frame); 0: no bound.
-            Default 0.05 m: 2.5 m/s at 50 Hz, above a walking person's root and most arm
-            motion, far below the decimetre jumps of a view change.
-        max_turn_rad: radians per tick for the root orientation; 0: no bound. Default
-            10 degrees: 500 deg/s at 50 Hz.
+        max_step_m: metres per tick for the root (pelvis) position, world frame. Default
+            0.05 m: 2.5 m/s at 50 Hz, above a walking person's root, far below the decimetre
+            jumps of a view change.
+        max_turn_rad: radians per tick for the root orientation. Default 10 degrees: 500
+            deg/s at 50 Hz.
+        max_joint_step_m: metres per tick for every joint's position relative to the root,
+            in the root's frame (the pose, apart from where the body is and which way it
+            faces). Default 0.25 m, from ``mvfuse bench publish`` on the noisy synthetic
+            stream (docs/stream_schema.md): above what a fused pose's noise moved a joint in
+            one interpolated tick (at most 0.24 m; the predicting mode carries noise forward,
+            farther), so noise is not limited, while a limb that jumps
+            by half a metre or more (a single-view fallback, a re-association) is spread
+            over two ticks or more.
     """
 
     max_step_m: float = 0.05
     max_turn_rad: float = math.radians(10.0)
+    max_joint_step_m: float = 0.25
 
     def __post_init__(self) -> None:
-        if self.max_step_m < 0 or self.max_turn_rad < 0:
-            raise ValueError(f"step limits must be >= 0 (0 = no bound), got {self.max_step_m} m, "
-                             f"{self.max_turn_rad} rad")
+        if min(self.max_step_m, self.max_turn_rad, self.max_joint_step_m) < 0:
+            raise ValueError(f"step limits must be >= 0 (0 = no bound), got max_step_m {self.max_step_m} m, "
+                             f"max_turn_rad {self.max_turn_rad} rad, max_joint_step_m {self.max_joint_step_m} m")
+
+    @property
+    def bounded(self) -> bool:
+        """Whether any of the three bounds is set."""
+        return bool(self.max_step_m or self.max_turn_rad or self.max_joint_step_m)
+
+
+@dataclass(frozen=True)
+class StepFractions:
+    """The share of the way from the last published body to the new estimate one tick may go,
+    per part, each in (0, 1]: 1 where that part's bound did not trip."""
+
+    root: float = 1.0  # root position
+    turn: float = 1.0  # root orientation
+    pose: float = 1.0  # joints relative to the root (with body_pose, shape and view weights)
+
+    @property
+    def limited(self) -> bool:
+        return min(self.root, self.turn, self.pose) < 1.0
+
+
+def _root_frame(p: PersonState) -> tuple[np.ndarray, np.ndarray]:
+    """``(root [3] m world, joints relative to the root in the root's frame [24, 3] m)``."""
+    root = np.asarray(p.root_position, float)
+    rot = Rotation.from_quat(np.asarray(p.root_quat_wxyz, float), scalar_first=True)
+    return root, rot.inv().apply(np.asarray(p.joints, float) - root)
+
+
+def _fraction(distance: float, bound: float) -> float:
+    # The slack keeps the rounding of the previous steps from leaving a last sliver flagged.
+    return bound / distance if bound > 0 and distance > bound * (1.0 + 1e-9) else 1.0
+
+
+def blend_parts(prev: PersonState, new: PersonState, f: StepFractions) -> PersonState:
+    """The body with its root position, root orientation and pose each its own fraction of the
+    way from ``prev`` to ``new`` (flags from ``new``, ``blending`` set where ``f`` limits).
+
+    The pose moves in the root's frame, so a bounded root carries the limbs along rigidly and
+    a bounded pose leaves the root where its own fraction puts it. ``transl`` follows the root
+    (``root_position - transl`` depends on the shape alone, which moves with the pose).
+    """
+    root0, local0 = _root_frame(prev)
+    root1, local1 = _root_frame(new)
+    lerp = lambda x, y, a: (1.0 - a) * np.asarray(x, float) + a * np.asarray(y, float)  # noqa: E731
+    root = lerp(root0, root1, f.root)
+    quat = slerp_wxyz(np.asarray(prev.root_quat_wxyz, float), np.asarray(new.root_quat_wxyz, float), f.turn)
+    local = lerp(local0, local1, f.pose)
+    offset = lerp(root0 - np.asarray(prev.transl, float), root1 - np.asarray(new.transl, float), f.pose)
+    joints = root + Rotation.from_quat(quat, scalar_first=True).apply(local)
+    return replace(
+        new, root_position=joints[0].copy(), root_quat_wxyz=quat, transl=root - offset, joints=joints,
+        body_pose=slerp_rotvec(prev.body_pose, new.body_pose, f.pose),
+        betas=lerp(prev.betas, new.betas, f.pose), view_weights=lerp(prev.view_weights, new.view_weights, f.pose),
+        blending=new.blending or f.limited)
 
 
 class StepLimiter:
@@ -94,30 +166,26 @@ class StepLimiter:
     def __init__(self, limit: StepLimit = StepLimit()) -> None:
         self.limit = limit
         self._last: dict[int, PersonState] = {}
+        self.trips: Counter[str] = Counter()  # person-ticks each bound limited: "root", "turn", "pose"
 
-    def fraction(self, prev: PersonState, new: PersonState) -> float:
-        """The share of the way from ``prev`` to ``new`` one tick may go, in (0, 1]."""
+    def fractions(self, prev: PersonState, new: PersonState) -> StepFractions:
+        """How far from ``prev`` toward ``new`` each part may go this tick."""
         lim = self.limit
-        slack = 1.0 + 1e-9  # rounding of the previous steps must not leave a last sliver flagged
-        a = 1.0
-        if lim.max_step_m > 0:
-            step = float(np.max(np.linalg.norm(np.asarray(new.joints, float) - np.asarray(prev.joints, float), axis=-1)))
-            if step > lim.max_step_m * slack:
-                a = lim.max_step_m / step
-        if lim.max_turn_rad > 0:
-            turn = root_turn_rad(np.asarray(prev.root_quat_wxyz, float), np.asarray(new.root_quat_wxyz, float))
-            if turn > lim.max_turn_rad * slack:
-                a = min(a, lim.max_turn_rad / turn)
-        return a
+        root0, local0 = _root_frame(prev)
+        root1, local1 = _root_frame(new)
+        turn = root_turn_rad(np.asarray(prev.root_quat_wxyz, float), np.asarray(new.root_quat_wxyz, float))
+        return StepFractions(root=_fraction(float(np.linalg.norm(root1 - root0)), lim.max_step_m),
+                             turn=_fraction(turn, lim.max_turn_rad),
+                             pose=_fraction(float(np.max(np.linalg.norm(local1 - local0, axis=-1))),
+                                            lim.max_joint_step_m))
 
     def __call__(self, people: tuple[PersonState, ...]) -> tuple[PersonState, ...]:
-        """The people of one tick, each moved at most the bound from what the last tick sent."""
+        """The people of one tick, each part moved at most its bound from what the last tick sent."""
         out = []
         for p in people:
             prev = self._last.get(p.person_id)
-            a = 1.0 if prev is None else self.fraction(prev, p)
-            if a < 1.0:
-                p = replace(interpolate_person(prev, p, a), single_view=p.single_view, stale=p.stale, blending=True)
-            out.append(p)
+            f = StepFractions() if prev is None else self.fractions(prev, p)
+            self.trips.update(k for k in ("root", "turn", "pose") if getattr(f, k) < 1.0)
+            out.append(blend_parts(prev, p, f) if f.limited else p)
         self._last = {p.person_id: p for p in out}
         return tuple(out)

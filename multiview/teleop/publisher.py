@@ -241,8 +241,9 @@ class StreamPublisher:
             read-only: SONIC leaves streaming mode if the version changes mid-session).
         camera_names: view order of ``view_weights``.
         stats: where send timings and counts go.
-        step_limit: the most the published root and joints move per tick
-            (:class:`~multiview.teleop.motion.StepLimit`, default 5 cm and 10 degrees); ``None``: unbounded.
+        step_limit: the most the published root moves and turns, and the joints move relative
+            to the root, per tick (:class:`~multiview.teleop.motion.StepLimit`, default 5 cm,
+            10 degrees and 25 cm, each bounded apart); ``None``: unbounded.
     """
 
     def __init__(self, buffer: PoseBuffer, endpoint: str = DEFAULT_ENDPOINT, rate_hz: float = 50.0,
