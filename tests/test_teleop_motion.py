@@ -344,6 +344,9 @@ def test_bench_publish_scores_modes_against_a_closed_form_truth():
     assert pred["error_at_send_mm"]["joints_mean"] < 1e-6 and pred["pose_age_at_send_ms"]["p50"] == pytest.approx(0.0)
     # Only the start-up blends (the first frame is held until a second gives a velocity).
     assert pred["added_latency_ms"]["p99"] == pytest.approx(2.0) and pred["blending_messages"] == 1
+    assert pred["limited_by"] == {"root": 1}  # the root caught up at 5 cm; the pose never moved
+    free = simulate(run, "predict", 0.03, 0.0, 50.0, 0, 0.1, None, step_limit=None)
+    assert free["blending_messages"] == 0 and free["limited_by"] == {}
     speed_mm_per_ms = np.linalg.norm([0.8, -0.3, 0.1])
     age = interp["pose_age_at_send_ms"]["p50"]
     assert age > 30  # the lag: the 30 ms delay plus about a period

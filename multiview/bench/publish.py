@@ -28,13 +28,17 @@ Per mode and delay:
   50 Hz control ticks follows: its mean per-joint error against the truth at each control
   tick, and the third time derivative of that root and those joints (finite differences), RMS
   and p99, m/s^3;
-* the message rate, the lag or horizon used, and the messages a jump limit blended.
+* the message rate, the lag or horizon used, and the messages the per-tick bound blended
+  (``blending_share``; ``limited_by``: ticks each bound tripped, root translation, root turn,
+  pose). ``--max-step``, ``--max-turn``, ``--max-joint-step`` set the bound as for ``mvfuse
+  teleop`` (all 0: unbounded).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import tempfile
 import time
 from dataclasses import dataclass, replace
@@ -43,6 +47,8 @@ from pathlib import Path
 import numpy as np
 
 from multiview.cli import add_subcommand
+from multiview.cli.teleop import add_step_limit_arguments
+from multiview.teleop.motion import StepLimit
 
 TARGET_ADDED_P99_MS = 10.0
 TARGET_ERROR_RATIO = 1.2
@@ -114,8 +120,12 @@ def _jerk(t: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def simulate(run: FusedRun, mode: str, delay_s: float, jitter_s: float, rate_hz: float, seed: int,
-             horizon_s: float, send_on_fresh: bool | None, velocity_frames: int = 2) -> dict[str, object]:
-    """The publisher on a simulated clock (see module doc); host time = capture time here."""
+             horizon_s: float, send_on_fresh: bool | None, velocity_frames: int = 2,
+             step_limit: StepLimit | None = StepLimit()) -> dict[str, object]:
+    """The publisher on a simulated clock (see module doc); host time = capture time here.
+
+    ``step_limit``: the publisher's per-tick bound (``None``: unbounded).
+    """
     from multiview.teleop import schema
     from multiview.teleop.publisher import FRESH_MIN_GAP, FusedSample, PoseBuffer, StreamPublisher, next_send
 
@@ -125,7 +135,8 @@ def simulate(run: FusedRun, mode: str, delay_s: float, jitter_s: float, rate_hz:
     order = np.argsort(arrivals, kind="stable")
     buf = PoseBuffer()
     pub = StreamPublisher(buf, "tcp://127.0.0.1:*", rate_hz=rate_hz, mode=mode, horizon_s=horizon_s,
-                          velocity_frames=velocity_frames, send_on_fresh=send_on_fresh, camera_names=("cam0", "cam1"))
+                          velocity_frames=velocity_frames, send_on_fresh=send_on_fresh, camera_names=("cam0", "cam1"),
+                          step_limit=step_limit)
     period = 1.0 / rate_hz
     sends, build_s, msgs = [], [], []
     try:
@@ -195,6 +206,9 @@ def simulate(run: FusedRun, mode: str, delay_s: float, jitter_s: float, rate_hz:
                             "root_p99": round(float(np.percentile(jerk[:, 0], 99)), 1),
                             "joints_rms": round(float(np.sqrt(np.mean(jerk ** 2))), 1)},
         "blending_messages": int(sum(m.blending for m in msgs)),
+        "blending_share": round(float(np.mean([m.blending for m in msgs])), 3),
+        # Which bound limited a tick (a tick may trip several): root translation, root turn, pose.
+        "limited_by": dict(pub.limiter.trips) if pub.limiter is not None else {},
         "build_ms_p99": round(float(np.percentile(np.array(build_s) * 1e3, 99)), 3),
     }
     if mode == "interpolate":
@@ -204,7 +218,7 @@ def simulate(run: FusedRun, mode: str, delay_s: float, jitter_s: float, rate_hz:
 
 def run(capture_dir: str | None, model: str, body: str | None, frames: int, rate_hz: float,
         delays: list[tuple[float, float]], horizon_s: float, seed: int, velocity_frames: int = 2,
-        fusion_ms: float | None = None) -> dict[str, object]:
+        fusion_ms: float | None = None, step_limit: StepLimit | None = StepLimit()) -> dict[str, object]:
     from multiview.capture import read_capture
 
     with tempfile.TemporaryDirectory(prefix="mvfuse_bench_publish_") as tmp:
@@ -220,7 +234,7 @@ def run(capture_dir: str | None, model: str, body: str | None, frames: int, rate
         fused = replace(fused, compute_s=np.full_like(fused.compute_s, fusion_ms / 1e3))
     rows = []
     for delay, jitter in delays:
-        modes = {name: simulate(fused, mode, delay, jitter, rate_hz, seed, horizon_s, fresh, velocity_frames)
+        modes = {name: simulate(fused, mode, delay, jitter, rate_hz, seed, horizon_s, fresh, velocity_frames, step_limit)
                  for name, mode, fresh in (("interpolate", "interpolate", None), ("predict", "predict", None),
                                            ("predict_fixed_rate", "predict", False))}
         ref = modes["interpolate"]["error_at_send_mm"]["joints_mean"]  # type: ignore[index]
@@ -233,6 +247,9 @@ def run(capture_dir: str | None, model: str, body: str | None, frames: int, rate
     return {"benchmark": "publish", "capture": "synthetic" if capture_dir.startswith(tempfile.gettempdir()) else capture_dir,
             "rate_hz": rate_hz, "camera_fps": 30.0, "fused_frames": len(fused.times), "horizon_s": horizon_s,
             "velocity_frames": velocity_frames, "simulated_fusion_ms": fusion_ms,
+            "step_limit": None if step_limit is None else {
+                "max_step_m": step_limit.max_step_m, "max_turn_deg": round(math.degrees(step_limit.max_turn_rad), 6),
+                "max_joint_step_m": step_limit.max_joint_step_m},
             "fusion_filter_ms": _pcts(compute), "targets": {"added_p99_ms": TARGET_ADDED_P99_MS,
                                                              "error_ratio": TARGET_ERROR_RATIO},
             "runs": rows}
@@ -242,7 +259,7 @@ def _table(r: dict) -> str:
     lines = [f"publisher modes at {r['rate_hz']:g} Hz on {r['camera_fps']:g} fps input, {r['fused_frames']} fused frames "
              f"({r['capture']}); fusion+filter p50 {r['fusion_filter_ms']['p50']} ms p99 {r['fusion_filter_ms']['p99']} ms",
              f"{'delay+jitter ms':>16} {'mode':20} {'rate Hz':>8} {'added p50/p99 ms':>17} {'publisher p99':>13} {'reached p99':>11} {'age p50':>7} {'err@send mm':>12} "
-             f"{'err@stamp mm':>13} {'robot err mm':>13} {'robot jerk rms':>15} {'ratio':>6}"]
+             f"{'err@stamp mm':>13} {'robot err mm':>13} {'robot jerk rms':>15} {'ratio':>6} {'blending':>8}"]
     for row in r["runs"]:
         for name, m in row["modes"].items():
             a = m["added_latency_ms"]
@@ -252,7 +269,7 @@ def _table(r: dict) -> str:
                          f"{m['error_at_send_mm']['joints_mean']:>12.1f} "
                          f"{m['error_at_timestamp_mm']['joints_mean']:>13.1f} {m['robot_error_mm']['joints_mean']:>13.1f} "
                          f"{m['robot_jerk_m_s3']['root_rms']:>15.1f} "
-                         f"{m.get('error_ratio_vs_interpolate', ''):>6}")
+                         f"{m.get('error_ratio_vs_interpolate', ''):>6} {100 * m['blending_share']:>7.1f}%")
     return "\n".join(lines)
 
 
@@ -271,8 +288,9 @@ def _main(args: argparse.Namespace) -> int:
     if args.frames < 30 or args.rate <= 0 or not 0 < args.horizon <= 1:
         raise ValueError(f"need --frames >= 30, --rate > 0, 0 < --horizon <= 1, got {args.frames}, {args.rate}, "
                          f"{args.horizon}")
+    limit = StepLimit(args.max_step, math.radians(args.max_turn), args.max_joint_step)
     report = run(args.capture, args.model, args.body, args.frames, args.rate, args.delays, args.horizon, args.seed,
-                 args.velocity_frames, args.fusion_ms)
+                 args.velocity_frames, args.fusion_ms, limit if limit.bounded else None)
     print(json.dumps(report) if args.json else _table(report))
     return 0
 
@@ -291,6 +309,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fusion-ms", type=float, default=None,
                    help="simulate this fusion+filter time per frame set instead of the measured one (a loaded "
                         "machine's timings swamp the publisher's; e.g. 2, mvfuse bench fusion's stage time)")
+    add_step_limit_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the capture and the jitter")
     p.add_argument("--model", default="default", help="fusion weights (default: the shipped ones)")
     p.add_argument("--body", default=None, help="body model file of the weights (default: stand-in)")
