@@ -234,7 +234,8 @@ def run(capture_dir: str | None, model: str, body: str | None, frames: int, rate
         fused = replace(fused, compute_s=np.full_like(fused.compute_s, fusion_ms / 1e3))
     rows = []
     for delay, jitter in delays:
-        modes = {name: simulate(fused, mode, delay, jitter, rate_hz, seed, horizon_s, fresh, velocity_frames, step_limit)
+        modes = {name: simulate(fused, mode, delay, jitter, rate_hz, seed, horizon_s, fresh, velocity_frames,
+                                step_limit)
                  for name, mode, fresh in (("interpolate", "interpolate", None), ("predict", "predict", None),
                                            ("predict_fixed_rate", "predict", False))}
         ref = modes["interpolate"]["error_at_send_mm"]["joints_mean"]  # type: ignore[index]

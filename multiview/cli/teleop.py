@@ -107,8 +107,8 @@ def add_step_limit_arguments(g: argparse._ActionsContainer) -> None:
                         "fast spins); 0: no bound")
     g.add_argument("--max-joint-step", type=_bound, default=d.max_joint_step_m, metavar="METRES",
                    help=f"the most any joint moves per tick relative to the root, in the root's frame (the pose; "
-                        f"default {d.max_joint_step_m:g}: above a fused pose's noise, so only a limb jump of a view change is spread "
-                        "over ticks); independent of --max-step and --max-turn; 0: no bound. "
+                        f"default {d.max_joint_step_m:g}: above what the fused pose's noise moves a joint in an interpolated "
+                        "tick, so a view change's limb jump is spread over ticks); independent of --max-step and --max-turn; 0: no bound. "
                         "E.g. mvfuse teleop --source synthetic:20 --max-joint-step 0.15")
 
 
