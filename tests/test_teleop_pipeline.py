@@ -126,11 +126,18 @@ def test_stream_matches_reconstruct(capture_and_model, tmp_path):
     # 50 Hz: the arrival gaps are 20 ms (one pause makes one long gap, not a slower stream).
     gaps = np.diff([r.recv_time for r in got])
     assert abs(np.median(gaps) - 0.02) < 0.002 and np.mean(gaps < 0.03) > 0.9, np.percentile(gaps, [5, 50, 95])
-    # Filtered, with the defaults (predicting, bounded steps): within the filter's lag of the offline poses.
-    got, _ = _teleop(cap, model, [])
-    msgs = [r.message for r in got if r.message.people and not r.message.stale and r.message.timestamp > 0.3]
-    err = np.array([e for m in msgs for e in _reference_error(result, m)])
-    assert len(msgs) > 30 and np.median(err[:, 0]) < 0.03 and np.median(err[:, 1]) < 0.05
+    # Filtered and bounded: within the filter's lag of the offline poses when interpolating. The
+    # default predicting mode also carries the filtered velocity's noise to the send time, away
+    # from the offline per-frame poses (against the truth it is within 0.99-1.12x of the
+    # interpolating mode's error, mvfuse bench publish): bounded relative to the interpolating run.
+    medians = {}
+    for mode in ("interpolate", "predict"):
+        got, _ = _teleop(cap, model, ["--mode", mode])
+        msgs = [r.message for r in got if r.message.people and not r.message.stale and r.message.timestamp > 0.3]
+        assert len(msgs) > 30, (mode, len(msgs))
+        medians[mode] = np.median(np.array([e for m in msgs for e in _reference_error(result, m)]), axis=0)
+    assert medians["interpolate"][0] < 0.03 and medians["interpolate"][1] < 0.05, medians
+    assert np.all(medians["predict"] < 2.0 * medians["interpolate"]), medians
 
 
 def test_pipeline_fuses_a_frame_where_one_camera_saw_nobody(capture_and_model):

@@ -120,7 +120,7 @@ def _jerk(t: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def simulate(run: FusedRun, mode: str, delay_s: float, jitter_s: float, rate_hz: float, seed: int,
-             horizon_s: float, send_on_fresh: bool | None, velocity_frames: int = 2,
+             horizon_s: float, send_on_fresh: bool | None, velocity_frames: int = 4,
              step_limit: StepLimit | None = StepLimit()) -> dict[str, object]:
     """The publisher on a simulated clock (see module doc); host time = capture time here.
 
@@ -217,7 +217,7 @@ def simulate(run: FusedRun, mode: str, delay_s: float, jitter_s: float, rate_hz:
 
 
 def run(capture_dir: str | None, model: str, body: str | None, frames: int, rate_hz: float,
-        delays: list[tuple[float, float]], horizon_s: float, seed: int, velocity_frames: int = 2,
+        delays: list[tuple[float, float]], horizon_s: float, seed: int, velocity_frames: int = 4,
         fusion_ms: float | None = None, step_limit: StepLimit | None = StepLimit()) -> dict[str, object]:
     from multiview.capture import read_capture
 
@@ -305,8 +305,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="estimator delays to simulate, ms, each DELAY[+JITTER] (uniform jitter; default 0,30+5,60+10)")
     p.add_argument("--rate", type=float, default=50.0, help="publish rate, Hz (default 50)")
     p.add_argument("--horizon", type=float, default=0.1, help="predict mode's horizon, s (default 0.1)")
-    p.add_argument("--velocity-frames", type=int, default=2,
-                   help="predict mode: frame intervals its velocity is taken over (default 2)")
+    p.add_argument("--velocity-frames", type=int, default=4,
+                   help="predict mode: frame intervals its velocity is taken over (default 4)")
     p.add_argument("--fusion-ms", type=float, default=None,
                    help="simulate this fusion+filter time per frame set instead of the measured one (a loaded "
                         "machine's timings swamp the publisher's; e.g. 2, mvfuse bench fusion's stage time)")

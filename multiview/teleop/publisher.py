@@ -111,7 +111,7 @@ class PoseBuffer:
             return self._samples[-1][0].t_host if self._samples else None
 
     def query(self, t_host: float, now: float | None = None, horizon_s: float = 0.0,
-              velocity_frames: int = 2) -> tuple[float, float, tuple[PersonState, ...]] | None:
+              velocity_frames: int = 4) -> tuple[float, float, tuple[PersonState, ...]] | None:
         """``(timestamp, source_time, people)`` at host time ``t_host``; ``None`` before any sample.
 
         ``now`` (host monotonic s, default now) decides staleness from sample arrivals.
@@ -251,7 +251,7 @@ class StreamPublisher:
                  stats: RuntimeStats | None = None, person: int | None = None,
                  context: zmq.Context | None = None, lag_min_s: float = 0.02, lag_max_s: float = 0.5,
                  step_limit: StepLimit | None = StepLimit(), mode: str = "interpolate", horizon_s: float = 0.1,
-                 velocity_frames: int = 2, send_on_fresh: bool | None = None) -> None:
+                 velocity_frames: int = 4, send_on_fresh: bool | None = None) -> None:
         if rate_hz <= 0 or rate_hz > 2000:
             raise ValueError(f"rate_hz must be in (0, 2000], got {rate_hz}")
         if mode not in MODES:
