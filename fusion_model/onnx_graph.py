@@ -166,7 +166,10 @@ class OnnxFusion:
         self.runtime = "onnxruntime"
 
     def __getattr__(self, name: str):
-        # Only reached for attributes this wrapper lacks: the torch model's.
+        # Only reached for attributes this wrapper lacks: the torch model's. Not before the model
+        # is set (copying or unpickling looks attributes up first), which would recurse.
+        if name == "model":
+            raise AttributeError(name)
         return getattr(self.model, name)
 
     def eval(self) -> OnnxFusion:

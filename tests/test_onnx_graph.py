@@ -121,6 +121,8 @@ def test_with_runtime_names_the_choices(model, engine):
     assert with_runtime(model, "torch") is model
     # Callers put models in eval mode; the torch model's eval() would hand back the torch model.
     assert engine.eval() is engine and engine.body is model.body
+    with pytest.raises(AttributeError):
+        OnnxFusion.__new__(OnnxFusion).body          # no model yet: an error, not a recursion
     with pytest.raises(ValueError, match="'torch' or 'onnxruntime'"):
         with_runtime(model, "tensorrt")
 

@@ -128,16 +128,15 @@ def test_stream_matches_reconstruct(capture_and_model, tmp_path):
     assert abs(np.median(gaps) - 0.02) < 0.002 and np.mean(gaps < 0.03) > 0.9, np.percentile(gaps, [5, 50, 95])
     # Filtered and bounded: within the filter's lag of the offline poses when interpolating. The
     # default predicting mode also carries the filtered velocity's noise to the send time, away
-    # from the offline per-frame poses (against the truth it is within 0.99-1.12x of the
-    # interpolating mode's error, mvfuse bench publish): bounded relative to the interpolating run.
-    medians = {}
-    for mode in ("interpolate", "predict"):
+    # from the offline per-frame poses (median root 3.0-3.7 cm, rotation 0.065-0.073 rad in
+    # five runs; against the truth it is within 0.99-1.12x of the interpolating mode's error,
+    # mvfuse bench publish), so its bounds are looser.
+    for mode, root_m, rot_rad in (("interpolate", 0.03, 0.05), ("predict", 0.05, 0.1)):
         got, _ = _teleop(cap, model, ["--mode", mode])
         msgs = [r.message for r in got if r.message.people and not r.message.stale and r.message.timestamp > 0.3]
         assert len(msgs) > 30, (mode, len(msgs))
-        medians[mode] = np.median(np.array([e for m in msgs for e in _reference_error(result, m)]), axis=0)
-    assert medians["interpolate"][0] < 0.03 and medians["interpolate"][1] < 0.05, medians
-    assert np.all(medians["predict"] < 2.0 * medians["interpolate"]), medians
+        med = np.median(np.array([e for m in msgs for e in _reference_error(result, m)]), axis=0)
+        assert med[0] < root_m and med[1] < rot_rad, (mode, med)
 
 
 def test_pipeline_fuses_a_frame_where_one_camera_saw_nobody(capture_and_model):
