@@ -25,10 +25,16 @@ from fusion_model.synth.posing import subsample_regressor
 
 
 def finite_views(points: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
-    """``[B, V, P, 3]`` surfaces with the masked views zeroed (a missing camera's slot may hold
-    anything, NaN included); ``ValueError`` if an available view holds NaN or inf."""
+    """``[B, V, P, 3]`` surfaces, checked: ``ValueError`` if an available view holds NaN or inf.
+    A missing camera's slot may hold anything, NaN included; such views come back zeroed (the
+    fusion never reads them, but NaN must not reach a graph runtime's masked arithmetic)."""
     if mask is not None:
         check_shape(mask, list(points.shape[:2]), "mask")
+    # One reduction per view, no copy, in the common all-finite case (this runs on every batch).
+    bad = ~torch.isfinite(points.sum((-1, -2)))                          # [B, V]
+    if not bool(bad.any()):
+        return points
+    if mask is not None:
         points = points.masked_fill(~mask.bool()[..., None, None], 0.0)
     check_finite(points, "points_cam")
     return points

@@ -28,8 +28,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -118,12 +119,6 @@ def export_onnx(model, path: str | Path, *, example_views: int = 2) -> Path:
     return path
 
 
-@dataclass(frozen=True)
-class _Session:
-    session: object
-    meta: dict
-
-
 def _onnxruntime():
     try:
         import onnxruntime
@@ -162,7 +157,8 @@ class OnnxFusion:
         opts.intra_op_num_threads = int(threads or torch.get_num_threads())
         opts.inter_op_num_threads = 1
         self.model, self.path = model, path
-        self._run = _Session(ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"]), meta)
+        self._session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        self._meta = meta
         self.runtime = "onnxruntime"
 
     def __getattr__(self, name: str):
@@ -179,7 +175,7 @@ class OnnxFusion:
     @property
     def meta_graph(self) -> dict:
         """The sidecar (opset, sizes, digest)."""
-        return self._run.meta
+        return self._meta
 
     def fuse(self, points_cam: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor,
              mask: torch.Tensor | None = None, *, refine: bool = False, return_vertices: bool = False) -> FusedBody:
@@ -195,15 +191,14 @@ class OnnxFusion:
         pts = self.model.subsample(points_cam.to(torch.float32))
         R = torch.as_tensor(cam_R, dtype=torch.float32).expand(B, V, 3, 3)
         t = torch.as_tensor(cam_t, dtype=torch.float32).expand(B, V, 3)
-        mask = torch.ones(B, V, dtype=torch.bool) if mask is None else mask.bool()
-        check_shape(mask, [B, V], "mask")
+        mask = torch.ones(B, V, dtype=torch.bool) if mask is None else mask.bool()   # shape checked above
         if not bool(mask.any(1).all()):
             raise ValueError("view mask: every row needs at least one available view")
         # Masked views may hold anything; the graph masks them, but NaN must not reach it.
         pts = pts.masked_fill(~mask[..., None, None], 0.0)
         feed = {"points_cam": pts.contiguous().numpy(), "cam_R": R.contiguous().numpy(),
                 "cam_t": t.contiguous().numpy(), "mask": mask.numpy()}
-        out = [torch.from_numpy(np.asarray(a)) for a in self._run.session.run(None, feed)]
+        out = [torch.from_numpy(np.asarray(a)) for a in self._session.run(None, feed)]
         joints, go, bp, betas, transl, weights = out
         verts = self.model.body(go, bp, betas, transl).vertices if return_vertices else None
         return FusedBody(go, bp, betas, transl, weights, joints, verts)
@@ -225,8 +220,6 @@ class OnnxFusion:
 def cached_export(model, cache_dir: str | Path | None = None) -> Path:
     """The ONNX export of ``model`` in the cache (``~/.cache/mvfuse/onnx`` or
     ``$MVFUSE_CACHE/onnx``), written on first use (a few seconds)."""
-    import os
-
     root = Path(cache_dir) if cache_dir else Path(os.environ.get("MVFUSE_CACHE", Path.home() / ".cache" / "mvfuse")) / "onnx"
     path = root / f"fusion-{model_digest(model)}.onnx"
     if not (path.exists() and path.with_name(path.name + ".json").exists()):

@@ -137,7 +137,8 @@ class SurfaceFit(nn.Module):
 
         # Pose correctives: only the features with any non-zero column (the stand-in's are sparse).
         pose_rows = pd.transpose(2, 0, 1).reshape(pd.shape[2], N * 3)         # [207, 3N]
-        used = np.flatnonzero(np.abs(pose_rows).sum(1) > 0)
+        # Features of the 21 body joints only: the hands keep their wrists' rotation, so theirs are zero.
+        used = np.flatnonzero(np.abs(pose_rows[:9 * NUM_BODY_JOINTS]).sum(1) > 0)
         rest_joints = np.concatenate([(Jr @ vt_full)[None], np.einsum("jv,vks->sjk", Jr, sd_full)])  # [S+1, 24, 3]
         # Posed joints are linear in the bones once the rotations are fixed:
         # p_j = J_0 + sum over the chain k of G_parent(k) (J_k - J_parent(k)).
@@ -203,8 +204,7 @@ class SurfaceFit(nn.Module):
         the points of ``cols`` (``[F, 3n]``: all points or the shape subsample)."""
         B = local.shape[0]
         eye = torch.eye(3, dtype=local.dtype, device=local.device)
-        feat = torch.cat([(local[:, 1:] - eye).reshape(B, -1),
-                          local.new_zeros(B, 9 * (NUM_JOINTS - POSED_PARTS))], dim=1)
+        feat = (local[:, 1:] - eye).reshape(B, -1)
         return torch.mm(feat.index_select(1, self.pose_features), cols).view(B, 3, -1)
 
     def forward(self, points: torch.Tensor) -> SurfaceFitResult:
