@@ -41,6 +41,8 @@ from scipy.optimize import linear_sum_assignment
 
 from calib.camera import CalibrationError, Camera
 from calib.extrinsics import Edge, Pose, _cam_from_ref, _inv, chordal_mean, rotation_angle_deg, spanning_tree
+from calib.person_height import chain_length, standing_height_from_bones
+from calib.person_world import world_up
 from calib.rig import Rig
 from calib.triangulate import triangulate
 
@@ -79,6 +81,10 @@ class PersonDetections:
         surface_cam: optional ``(T, P, M, 3)`` points of the monocular surface (mesh vertices,
             camera frame, metres) used to find the floor under the feet and the top of the head.
         keypoint_valid: optional ``(T, P, K)`` bool, keypoints to use (default all).
+        standing_height_m: optional ``(T, P)`` each prediction's own standing height (sole to top
+            of head at rest, metres, from its body shape; NaN where unknown): with ``--height`` it
+            converts the person's triangulated bone lengths into a standing height
+            (:mod:`calib.person_height`).
     """
 
     points_cam: np.ndarray
@@ -86,6 +92,7 @@ class PersonDetections:
     valid: np.ndarray
     surface_cam: np.ndarray | None = None
     keypoint_valid: np.ndarray | None = None
+    standing_height_m: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         p = _check(np.asarray(self.points_cam, np.float64), (None, None, None, 3), "points_cam")
@@ -99,6 +106,9 @@ class PersonDetections:
                                _check(np.asarray(self.surface_cam, np.float64), (T, P, None, 3), "surface_cam"))
         kv = np.ones((T, P, K), bool) if self.keypoint_valid is None else _check(
             np.asarray(self.keypoint_valid, bool), (T, P, K), "keypoint_valid")
+        if self.standing_height_m is not None:
+            object.__setattr__(self, "standing_height_m",
+                               _check(np.asarray(self.standing_height_m, np.float64), (T, P), "standing_height_m"))
         good = np.isfinite(p).all(-1) & np.isfinite(self.keypoints_px).all(-1)
         object.__setattr__(self, "keypoint_valid", kv & good & self.valid[..., None])
 
@@ -593,8 +603,8 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
     Returns:
         :class:`PersonCalibration`.
     """
-    if across_walk not in ("auto", "floor", "torso"):
-        raise ValueError(f"across_walk must be 'auto', 'floor' or 'torso', got '{across_walk}'")
+    if across_walk not in ("auto", "floor", "pelvis"):
+        raise ValueError(f"across_walk must be 'auto', 'floor' or 'pelvis', got '{across_walk}'")
     names = [c.name for c in cameras]
     missing = sorted(set(names) - set(detections))
     if missing:
@@ -760,56 +770,13 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
 
     # -- world frame: up from the feet (floor plane) or the torso ---------------------------------
     feet = [k for k in foot_keypoints if k < Kp]
-    torso = [P3[pi, neck_keypoint] - P3[pi, pelvis_keypoint] for pi in range(len(persons))
-             if ok3[pi, neck_keypoint] and ok3[pi, pelvis_keypoint]]
-    if not torso:
-        raise PersonCalibrationError("no frame with both pelvis and neck keypoints triangulated: cannot find up")
-    body_up = np.median(np.array(torso), axis=0)
-    body_up /= np.linalg.norm(body_up)
-    up, up_source = body_up, "body axis"
-    # The floor: per person-frame the lower of the sole keypoints (the foot on the floor), over time.
-    soles = [k for k in floor_keypoints if k < Kp]
-    low = np.array([P3[pi, min((k for k in soles if ok3[pi, k]), key=lambda k: P3[pi, k] @ body_up)]
-                    for pi in range(len(persons)) if any(ok3[pi, k] for k in soles)]).reshape(-1, 3)
-    allsole = np.array([P3[pi, k] for pi in range(len(persons)) for k in soles if ok3[pi, k]]).reshape(-1, 3)
-    if len(low) >= 10:
-        c = low.mean(0)
-        _, S, Vt = np.linalg.svd(low - c, full_matrices=False)
-        n = Vt[2] * np.sign(Vt[2] @ body_up)
-        if S[0] / np.sqrt(len(low)) >= min_floor_spread_m and rotation_angle_deg(_rot_between(n, body_up)) < 20:
-            # Least squares plane, refit on the sole keypoints near it: both feet when both stand on
-            # the floor (the stance width is what pins the roll about the walking direction), none in
-            # a hop.
-            pts_f = low
-            for _ in range(4):
-                dist = (pts_f - c) @ n
-                near = np.abs(dist) <= max(2.5 * np.median(np.abs(dist)), 0.005)
-                c = pts_f[near].mean(0)
-                _, _, Vt = np.linalg.svd(pts_f[near] - c, full_matrices=False)
-                n = Vt[2] * np.sign(Vt[2] @ body_up)
-                if use_both_feet:
-                    ref = np.abs((low - c) @ n)
-                    tol = max(2.5 * float(np.median(ref)), 0.01)
-                    pts_f = allsole[np.abs((allsole - c) @ n) <= tol]
-            up, up_source = n, "floor plane"
-            # A walk along a line pins the floor's tilt along it only: across it, the feet's lateral
-            # spread (the stance width) is all there is, and the foot keypoints' height errors (5-7
-            # cm per frame) tilt the plane by degrees about the walking direction. Then up keeps
-            # the floor's tilt along the walk and takes the tilt across it from the torso's mean
-            # axis (it leans forward in a walk, not sideways on average). Measured on the 2-camera
-            # seed-2 capture: 2.2 deg (floor plane 3.7); on its error-free version 0.4 (0.9).
-            # Not the pelvis path for the tilt along the walk: triangulated from two cameras its
-            # height drifts with the distance (3.3 deg on the seed-5 capture, the floor 0.6).
-            pel = P3[ok3[:, pelvis_keypoint], pelvis_keypoint]
-            flat = pel - np.outer(pel @ n, n)
-            _, Sp, Vp = np.linalg.svd(flat - flat.mean(0), full_matrices=False)
-            width = Sp[1] / np.sqrt(max(len(pel), 1))
-            if across_walk == "torso" or (across_walk == "auto" and width < min_walk_width_m):
-                along = Vp[0] - (Vp[0] @ n) * n  # the walk's direction in the floor plane
-                along /= np.linalg.norm(along)
-                up = body_up - (body_up @ along) * along
-                up /= np.linalg.norm(up)
-                up_source = "floor along the walk, torso across it"
+    try:
+        up, up_source = world_up(P3, ok3, floor_keypoints=[k for k in floor_keypoints if k < Kp], foot_keypoints=feet,
+                                 pelvis_keypoint=pelvis_keypoint, neck_keypoint=neck_keypoint,
+                                 min_floor_spread_m=min_floor_spread_m, use_both_feet=use_both_feet,
+                                 across_walk=across_walk, min_walk_width_m=min_walk_width_m)
+    except CalibrationError as exc:
+        raise PersonCalibrationError(str(exc)) from exc
     # -- floor height and standing height ------------------------------------------------------------
     floor_h, top_h = [], []
     for pi, (t, members) in enumerate(persons):
@@ -841,6 +808,15 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
     floor = float(np.median(floor_h)) if floor_h else float(np.min(P3[ok3] @ up))
     frame_heights = np.array(top_h) - floor if top_h and floor_h else np.zeros(0)
     est_height = float(np.nanpercentile(frame_heights, height_percentile)) if frame_heights.size else float("nan")
+    height_source = "head top"
+    ratios = [d.standing_height_m[t, s] / chain_length(d.points_cam[t, s], d.keypoint_valid[t, s])
+              for t, members in persons for ci, s in members
+              if (d := detections[group[ci]]).standing_height_m is not None]
+    one_person = max(np.bincount([p[0] for p in persons])) == 1
+    if one_person and ratios:
+        from_bones = standing_height_from_bones(P3, ok3, np.array(ratios))
+        if np.isfinite(from_bones) and from_bones > 0:
+            est_height, height_source = from_bones, "bone lengths"
     scale_source = "depth"
     if height_m is not None:
         if not np.isfinite(est_height) or est_height <= 0:
@@ -899,22 +875,6 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
         pair_rejected={f"{a}-{b}": (pe.rejected if pe else 0) for (a, b), pe in pairs.items()},
         dropped=dropped, initial_rms_px=float(np.sqrt(np.mean(initial**2))), unconnected=unconnected,
         warnings=warns, ba_seconds=ba_seconds)
-
-
-def _rot_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking unit vector ``a`` to unit vector ``b``."""
-    v = np.cross(a, b)
-    c = float(a @ b)
-    if np.linalg.norm(v) < 1e-12:
-        return np.eye(3) if c > 0 else -np.eye(3) + 2 * np.outer(_perp(a), _perp(a))
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + vx + vx @ vx / (1 + c)
-
-
-def _perp(a: np.ndarray) -> np.ndarray:
-    e = np.eye(3)[int(np.argmin(np.abs(a)))]
-    p = np.cross(a, e)
-    return p / np.linalg.norm(p)
 
 
 def align_rig(estimate: Rig, truth: Rig) -> Rig:

@@ -74,6 +74,43 @@ def image_size_of(cap: Capture, name: str, given: Mapping[str, str | ImageSize],
                      f"{name}=WIDTHxHEIGHT or --intrinsics RIG")
 
 
+def standing_heights(vertices: np.ndarray, valid: np.ndarray) -> np.ndarray | None:
+    """Each prediction's own standing height (sole to top of head at rest, metres) from its surface.
+
+    The stand-in body fitted to the posed surface in closed form (``fusion_model.surface_fit``,
+    exact on an error-free surface) gives the prediction's shape; its rest surface's extent along
+    the body's up axis is the height. ``calib.person`` divides it by the prediction's own bone
+    lengths (posture-invariant) to turn the triangulated bones into a standing height.
+
+    Args:
+        vertices: ``(T, P, V, 3)`` posed surfaces, metres, any frame; valid: ``(T, P)`` bool.
+
+    Returns:
+        ``(T, P)`` metres, NaN where not valid; ``None`` when the surfaces are not the stand-in's
+        topology (V differs).
+    """
+    import torch
+
+    from fusion_model.body import load_body_arrays
+    from fusion_model.surface_fit import SurfaceFit
+
+    arrays = load_body_arrays("standin")
+    V = arrays.v_template.shape[0]
+    if vertices.shape[2] != V:
+        return None
+    out = np.full(valid.shape, np.nan)
+    ti, pi = np.nonzero(valid)
+    if ti.size:
+        fit = SurfaceFit(arrays, np.arange(V), dtype=torch.float64)
+        with torch.no_grad():
+            betas = np.concatenate([fit(torch.as_tensor(np.asarray(vertices[ti[a:a + 256], pi[a:a + 256]], np.float64)))
+                                    .betas.numpy() for a in range(0, ti.size, 256)])
+        up = np.asarray(arrays.v_template)[..., 1]  # SMPL's rest frame: y up
+        rest_y = up[None] + np.einsum("vs,bs->bv", np.asarray(arrays.shapedirs)[:, 1], betas)
+        out[ti, pi] = np.ptp(rest_y, axis=1)
+    return out
+
+
 def person_inputs(cap: Capture, *, intrinsics: Rig | None = None, frames: str | None = None,
                   image_sizes: Mapping[str, str | ImageSize] | None = None, image_size: str | None = None,
                   ) -> tuple[list[Camera], dict[str, PersonDetections], list[str], FrameMatch]:
@@ -137,19 +174,16 @@ def person_inputs(cap: Capture, *, intrinsics: Rig | None = None, frames: str | 
         else:
             pts = np.asarray(tr.keypoints_3d, np.float64)[ii] + cam_t[:, :, None]
             kp = np.asarray(tr.keypoints_2d, np.float64)[ii]
-            vsrc = None
+            vsrc = np.asarray(tr.vertices[ii], np.float64) + cam_t[:, :, None]
         if surf_idx is None and val.any():
             # Surface points near the feet and head (floor and top of head), chosen once on the first
             # detection: the same vertex indices in every prediction of one topology.
             t0, p0 = map(int, np.argwhere(val)[0])
-            v0 = vsrc[t0, p0] if vsrc is not None else np.asarray(tr.vertices[ii[t0], p0], np.float64) + cam_t[t0, p0]
+            v0 = vsrc[t0, p0]
             k0 = pts[t0, p0, [7, 8, 10, 11, 15]]
             surf_idx = np.flatnonzero(np.linalg.norm(v0[:, None] - k0[None], axis=-1).min(1) < 0.2)
-        surf = None
-        if surf_idx is not None:
-            surf = (vsrc[:, :, surf_idx] if vsrc is not None
-                    else np.asarray(tr.vertices[ii][:, :, surf_idx], np.float64) + cam_t[:, :, None])
-        dets[n] = PersonDetections(pts, kp, val, surf)
+        surf = vsrc[:, :, surf_idx] if surf_idx is not None else None
+        dets[n] = PersonDetections(pts, kp, val, surf, standing_height_m=standing_heights(vsrc, val))
         if intrinsics is not None:
             if n not in intrinsics.names:
                 raise ValueError(f"camera '{n}' is not in the --intrinsics rig (it has {intrinsics.names})")
