@@ -19,10 +19,12 @@ that every camera sees at once. Pipeline (intrinsics given; poses ``cam_from_wor
    keypoint per person per frame, all camera poses free but the reference, intrinsics fixed;
    observations far off after the first pass are dropped and the adjustment re-run.
 4. **Scale** from the predictions' own depth (median ratio of monocular to triangulated depth), or
-   exactly from a known standing height.
-5. **World frame** from the body: z up from the floor plane through the feet over time (for a walk
-   along a line: the floor's tilt along the walk, the torso's mean axis across it; the torso's
-   axis alone when the feet do not span a plane), floor at z = 0 (lowest surface point under the
+   from a known standing height: the person's height in the rig's units from the triangulated bone
+   lengths and the predictions' own height-to-bones ratio (``calib.person_height``).
+5. **World frame** from the body (``calib.person_world``): z up from the floor plane through the
+   feet over time (for a walk along a line: the floor's tilt along the walk, across it the tilt
+   that puts the mean pelvis over the mean of the feet; the torso's axis when the feet do not
+   span a plane), floor at z = 0 (lowest surface point under the
    feet when surface points are given), origin under the person's mean position, x toward camera 0
    in the floor plane (``world_origin = "floor"``).
 
@@ -476,10 +478,12 @@ class PersonCalibration:
         people_per_frame: most people matched across views in one frame.
         scale_source: ``"height"`` or ``"depth"``; scale: the factor applied to the adjusted rig.
         estimated_height_m: the person's standing height measured on the result (NaN if unknown).
+        height_source: how it was measured: ``"bone lengths"`` (``calib.person_height``) or
+            ``"head top"`` (a percentile of the head top's height above the floor).
         frame_heights_m: ``(F,)`` per person-frame, the head top's height above the floor, metres
             (before any ``height_m`` rescaling).
-        up_source: ``"floor plane"`` (the feet over time), ``"floor along the walk, torso across
-            it"`` (a walk along a line) or ``"body axis"`` (the torso).
+        up_source: ``"floor plane"`` (the feet over time), ``"floor along the walk, pelvis over the
+            feet across it"`` (a walk along a line) or ``"body axis"`` (the torso).
         trajectory: ``(F, 3)`` world positions of the first keypoint (the pelvis) per used frame and person.
         motion_extent_m: ``(3,)`` spread (std) of the pelvis trajectory along its principal axes, metres.
         edges: the pairwise consensus poses; tree: spanning-tree ``(parent, child)`` names.
@@ -515,6 +519,7 @@ class PersonCalibration:
     unconnected: dict[str, str]
     warnings: list[str] = field(default_factory=list)
     ba_seconds: float = 0.0
+    height_source: str = "head top"
 
     def as_dict(self) -> dict:
         """JSON-ready summary (poses ``cam_from_world``, metres; errors in pixels)."""
@@ -528,6 +533,7 @@ class PersonCalibration:
                 "initial_rms_px": self.initial_rms_px, "frames_used": self.frames_used, "points": self.points,
                 "people_per_frame": self.people_per_frame, "scale_source": self.scale_source, "scale": self.scale,
                 "estimated_height_m": None if not np.isfinite(self.estimated_height_m) else self.estimated_height_m,
+                "height_source": self.height_source,
                 "up_source": self.up_source, "motion_extent_m": self.motion_extent_m.tolist(),
                 "pair_rejected_candidates": self.pair_rejected, "dropped_observations": self.dropped,
                 "unconnected": self.unconnected, "tree": [list(e) for e in self.tree], "warnings": self.warnings,
@@ -574,9 +580,11 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
         cameras: intrinsics per camera (their poses are ignored); the first connected camera is the
             adjustment's reference.
         detections: per camera name, its :class:`PersonDetections` on one shared timeline.
-        height_m: the person's standing height (sole to top of head), metres: sets the scale exactly
-            (one person; with several, the tallest triangulated person is taken to be that height).
-            ``None``: scale from the predictions' depth.
+        height_m: the person's standing height (sole to top of head), metres: sets the scale. With
+            one person per frame and detections that carry ``standing_height_m``, the height
+            measured in the rig's units is its bone chain's (``calib.person_height``); else (or with
+            several people: the tallest is taken to be that height) the ``height_percentile`` of the
+            head top above the floor. ``None``: scale from the predictions' depth.
         foot_keypoints, head_keypoint, pelvis_keypoint, neck_keypoint: keypoint indices of those
             parts (defaults: SMPL's 24 joints).
         floor_keypoints: the keypoints nearest the sole; per frame the lower one is taken to stand
@@ -587,15 +595,16 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
         min_motion_m: warn when the pelvis trajectory spreads less than this (std along its first
             principal axis, metres): the person hardly moved and the poses are poorly constrained.
         require_all: raise if a camera cannot be connected.
-        height_percentile: the standing height is this percentile over frames of the head top's
-            height above the floor (upright frames are the tallest; a high percentile also adds the
-            per-frame noise).
+        height_percentile: without bone lengths to go by, the standing height is this percentile
+            over frames of the head top's height above the floor (upright frames are the tallest; a
+            high percentile also adds the per-frame noise).
         use_both_feet: fit the floor to every sole keypoint near the plane of the lower ones (both
             feet in double support), not only the lower foot per frame.
-        across_walk: ``"floor"``: up is the floor plane's normal; ``"torso"``: up keeps the floor
-            plane's tilt along the walking direction (the pelvis trajectory's main axis) and takes
-            the tilt across it from the torso's mean axis; ``"auto"``: the torso when the pelvis trajectory is narrower than
-            ``min_walk_width_m`` (std across its main axis, metres: a walk along a line), else the floor.
+        across_walk: ``"floor"``: up is the floor plane's normal; ``"pelvis"``: up keeps the floor
+            plane's tilt along the walking direction (the pelvis trajectory's main axis) and across
+            it tilts so the mean pelvis stands over the mean of the foot keypoints; ``"auto"``: the
+            pelvis when the pelvis trajectory is narrower than ``min_walk_width_m`` (std across its
+            main axis, metres: a walk along a line), else the floor.
         refine: ``"bodies"`` (default: :func:`adjust_with_bodies`, 2D keypoints and the monocular
             bodies' shape), ``"colmap"`` (pycolmap's 2D-only bundle adjustment, for keypoints from an
             independent 2D detector) or ``"none"`` (the pairwise first estimate).
@@ -874,7 +883,7 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
         trajectory=traj, motion_extent_m=ext, edges=edges, tree=[(p, c) for c, (p, _) in parent.items()],
         pair_rejected={f"{a}-{b}": (pe.rejected if pe else 0) for (a, b), pe in pairs.items()},
         dropped=dropped, initial_rms_px=float(np.sqrt(np.mean(initial**2))), unconnected=unconnected,
-        warnings=warns, ba_seconds=ba_seconds)
+        warnings=warns, ba_seconds=ba_seconds, height_source=height_source)
 
 
 def align_rig(estimate: Rig, truth: Rig) -> Rig:

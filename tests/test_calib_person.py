@@ -70,6 +70,19 @@ def test_adjustment_jacobian_matches_finite_differences(monkeypatch):
     assert np.abs(Ja - Jn).max() < 1e-5 * np.abs(Jn).max()
 
 
+def _standing_height(betas: np.ndarray) -> float:
+    """The stand-in body's standing height (rest pose, sole to top of head) for ``betas``, metres."""
+    import torch
+
+    from fusion_model.body import load_body_model
+
+    body = load_body_model("standin")
+    with torch.no_grad():
+        v = body(torch.eye(3, dtype=body.dtype)[None], torch.eye(3, dtype=body.dtype).expand(1, 21, 3, 3),
+                 torch.as_tensor(np.asarray(betas)[None], dtype=body.dtype)).vertices.numpy()[0]
+    return float(np.ptp(v[:, 1]))  # SMPL frame: y up
+
+
 def _rest_joints() -> np.ndarray:
     """The stand-in body's 24 rest joints, world z up, lowest foot joint 3 cm above the floor."""
     import torch
@@ -122,10 +135,11 @@ def test_noise_free_bodies_give_the_rig_exactly():
     assert abs(rig_errors(res2.rig, truth)["scale"] - 1.1) < 2e-3
 
 
-def test_a_walk_along_a_line_takes_the_tilt_across_it_from_the_torso():
+def test_a_walk_along_a_line_takes_the_tilt_across_it_from_the_pelvis_over_the_feet():
     """Walking back and forth along a line, foot keypoints a few cm off per frame (as a monocular
-    estimator's are) tilt the floor plane through them about the walking direction; an upright
-    torso is level across it (along it the floor's tilt stays: 60 frames of 3 cm errors)."""
+    estimator's are) tilt the floor plane through them about the walking direction; the mean
+    pelvis stands over the mean of the feet across it (along it the floor's tilt stays: 60 frames
+    of 3 cm errors)."""
     truth = ring_rig(3, radius_m=3.5, spread_deg=200, rng=np.random.default_rng(4))
     J = _rest_joints()
     T = 60
@@ -141,7 +155,7 @@ def test_a_walk_along_a_line_takes_the_tilt_across_it_from_the_torso():
     cams = [c.with_pose(np.eye(3), np.zeros(3)) for c in truth]
     auto = calibrate_from_people(cams, dets)
     floor = calibrate_from_people(cams, dets, across_walk="floor")
-    assert auto.up_source == "floor along the walk, torso across it" and floor.up_source == "floor plane"
+    assert auto.up_source == "floor along the walk, pelvis over the feet across it" and floor.up_source == "floor plane"
     g_auto, g_floor = rig_errors(auto.rig, truth)["gravity_deg"], rig_errors(floor.rig, truth)["gravity_deg"]
     assert g_auto < 0.5 and g_floor > 2 * g_auto, (g_auto, g_floor)
     with pytest.raises(ValueError, match="across_walk"):
@@ -182,13 +196,20 @@ def test_synthetic_capture_rig_within_thresholds(walking_capture):
     assert all("focal_length" in n for n in notes)
     res = calibrate_from_people(cams, dets)
     e = rig_errors(res.rig, walking_capture.rig)
-    # Measured (deterministic): 0.74 deg, 1.2 cm, scale 0.3 % off, gravity 4.0 deg (the issue asks
-    # <= 1 deg for gravity: not met, docs/calibration.md).
+    # Measured (deterministic): 0.74 deg, 1.2 cm, scale 0.3 % off, gravity 2.2 deg (the issue asks
+    # <= 1 deg for gravity: not met on this rig, the floor's tilt along the walk; docs/calibration.md).
     assert max(e["relative_rotation_deg"].values()) < 1.0
     assert max(e["center_m"].values()) < 0.03
     assert abs(e["scale"] - 1) < 0.05
-    assert e["gravity_deg"] < 6.0
+    assert e["gravity_deg"] < 3.0 and res.up_source == "floor along the walk, pelvis over the feet across it"
     assert res.frames_used > 250 and res.people_per_frame == 1 and not res.warnings
+    # --height with the true standing height: the height from the bone lengths (measured 0.6 % off,
+    # centres 2.3 cm; the head-top percentile it replaces was 3 % off, 12 cm).
+    H = _standing_height(walking_capture.truth.betas[0, 0])
+    res_h = calibrate_from_people(cams, dets, height_m=H)
+    e_h = rig_errors(res_h.rig, walking_capture.rig)
+    assert abs(res.estimated_height_m / H - 1) < 0.01, (res.estimated_height_m, H)
+    assert abs(e_h["scale"] - 1) < 0.01 and max(e_h["center_m"].values()) < 0.035
 
 
 def test_cli_calibrate_person_writes_the_rig(walking_capture, tmp_path, capsys):

@@ -255,7 +255,8 @@ def _person(args: argparse.Namespace) -> int:
     con.print(t)
     for n in notes:
         con.print(n)
-    height = (f", standing height {res.estimated_height_m:.3f} m" if res.estimated_height_m == res.estimated_height_m else "")
+    height = (f", standing height {res.estimated_height_m:.3f} m (from the {res.height_source})"
+              if res.estimated_height_m == res.estimated_height_m else "")
     con.print(f"{res.frames_used} frames, {res.points} keypoints triangulated, up to {res.people_per_frame} "
               f"person(s) per frame; scale from {res.scale_source}{height}; up from the {res.up_source}")
     for n, why in res.unconnected.items():
@@ -321,7 +322,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     pp.add_argument("--intrinsics", type=Path, metavar="RIG",
                     help="rig file with each camera's intrinsics (default: the predictions' focal_length and the image centre)")
     pp.add_argument("--height", type=float, metavar="METRES",
-                    help="the person's standing height: sets the scale exactly (default: the predictions' depth)")
+                    help="the person's standing height: sets the scale, matched to the height measured from the person's bone lengths (default: the predictions' depth)")
     pp.add_argument("--frames", metavar="START:END", help="timeline frames to use (END exclusive), e.g. 0:300")
     pp.add_argument("--image-size", action="append", metavar="[CAM=]WxH",
                     help="image size when the capture has no media (per camera, or one for all)")

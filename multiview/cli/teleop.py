@@ -191,7 +191,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "publishing camera 0's bodies flagged single_view until then; the rig is saved beside the "
                         "stats (STATS_STEM.rig.toml, default teleop_stats.rig.toml)")
     p.add_argument("--height", type=float, default=None, metavar="METRES",
-                   help="--rig auto: the person's standing height, for an exact scale (default: the predictions' depth)")
+                   help="--rig auto: the person's standing height, for the scale (default: the predictions' depth)")
     p.add_argument("--intrinsics", default=None, metavar="RIG",
                    help="--rig auto: a rig file with the cameras' intrinsics (poses ignored; default: the "
                         "predictions' focal length and the image centre)")
