@@ -823,7 +823,12 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
               if (d := detections[group[ci]]).standing_height_m is not None]
     one_person = max(np.bincount([p[0] for p in persons])) == 1
     if one_person and ratios:
-        from_bones = standing_height_from_bones(P3, ok3, np.array(ratios))
+        views = np.full((len(persons), len(group), Kp, 3), np.nan)  # the monocular bodies, world orientation
+        for pi, (t, members) in enumerate(persons):
+            for ci, s in members:
+                d = detections[group[ci]]
+                views[pi, ci] = np.where(d.keypoint_valid[t, s, :, None], d.points_cam[t, s] @ poses[ci][0], np.nan)
+        from_bones = standing_height_from_bones(P3, ok3, views, np.array(ratios))
         if np.isfinite(from_bones) and from_bones > 0:
             est_height, height_source = from_bones, "bone lengths"
     scale_source = "depth"

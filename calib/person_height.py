@@ -9,7 +9,7 @@ high on the synthetic captures of ``benchmarks/person_calib.py``).
 
 Bone lengths do not change with the posture. The chain from the ankles to the head (ankle-knee-
 hip-pelvis-spine-neck-head, both legs averaged) is measured on the triangulated keypoints (per
-bone the median over frames) and converted into a standing height by the ratio the monocular
+bone a median over frames, :func:`median_chain_length`) and converted into a standing height by the ratio the monocular
 predictions themselves give: each prediction's own standing height (from its body shape) over its
 own chain length, both in its metric units, so the ratio does not depend on the monocular scale
 or depth, only on the body's proportions; its median over every prediction of every camera averages
@@ -50,33 +50,51 @@ def chain_length(points: np.ndarray, valid: np.ndarray, legs: Sequence[Sequence[
     return leg + sum(bone(a, b) for a, b in spine)
 
 
-def median_chain_length(points: np.ndarray, valid: np.ndarray,
+def median_chain_length(points: np.ndarray, valid: np.ndarray, views: np.ndarray,
                         legs: Sequence[Sequence[tuple[int, int]]] = SMPL_LEGS,
                         spine: Sequence[tuple[int, int]] = SMPL_SPINE) -> float:
-    """Chain length of one person seen in many frames: per bone the median over frames, summed.
+    """Chain length of one person seen in many frames: per bone a median over frames, summed.
 
-    Per bone rather than per frame: a frame needs not have every keypoint, and a median per bone
-    rejects the frames where that bone's triangulation failed (a left/right swap, a bad view).
+    Per frame a bone's length is the triangulated bone ``x`` projected on the mean ``m`` of the
+    views' unit bone directions, ``<x, m> / |m|^2``, not ``|x|``. The triangulation combines views
+    whose bones point a few degrees apart, so the combined bone is shorter than each view's by
+    their spread (a chord: ``|m| < 1``, about 1 % at 4 cameras on the synthetic captures), while its
+    noise lengthens ``|x|`` on average (by about variance / length); the projection divided by
+    ``|m|^2`` undoes the first and is linear in the noise, so it adds nothing on average. Per bone
+    rather than per frame: a frame need not have every keypoint, and a median per bone rejects the
+    frames where that bone went wrong (a left/right swap, a bad view).
 
     Args:
         points: ``(F, K, 3)`` triangulated keypoints over frames. valid: ``(F, K)`` bool.
+        views: ``(F, C, K, 3)`` each view's monocular keypoints of that frame, rotated into
+            ``points``' orientation (their translation and scale do not matter), NaN where a view
+            has none.
 
     Returns:
         The chain length (``points``' unit); NaN when a bone is never seen.
     """
     def bone(a: int, b: int) -> float:
-        ok = valid[:, a] & valid[:, b]
-        return float(np.median(np.linalg.norm(points[ok, a] - points[ok, b], axis=-1))) if ok.any() else np.nan
+        d = views[:, :, b] - views[:, :, a]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        seen = np.isfinite(u).all(-1)
+        m = np.where(seen[..., None], u, 0).sum(1) / np.maximum(seen.sum(1), 1)[:, None]
+        ok = valid[:, a] & valid[:, b] & seen.any(1)
+        if not ok.any():
+            return float("nan")
+        x, m = points[ok, b] - points[ok, a], m[ok]
+        return float(np.median(np.sum(x * m, -1) / np.sum(m * m, -1)))
 
     return float(np.mean([sum(bone(a, b) for a, b in chain) for chain in legs]) + sum(bone(a, b) for a, b in spine))
 
 
-def standing_height_from_bones(points: np.ndarray, valid: np.ndarray, ratios: np.ndarray) -> float:
+def standing_height_from_bones(points: np.ndarray, valid: np.ndarray, views: np.ndarray, ratios: np.ndarray) -> float:
     """The standing height of the person behind ``points``, in ``points``' unit (module doc).
 
     Args:
         points: ``(F, K, 3)`` triangulated keypoints of one person over frames (any unit).
         valid: ``(F, K)`` bool.
+        views: ``(F, C, K, 3)`` the views' monocular keypoints (see :func:`median_chain_length`).
         ratios: ``(M,)`` per monocular prediction of that person, its standing height over its
             :func:`chain_length` (unitless; NaN entries ignored).
 
@@ -87,4 +105,4 @@ def standing_height_from_bones(points: np.ndarray, valid: np.ndarray, ratios: np
     r = r[np.isfinite(r)]
     if not r.size:
         return float("nan")
-    return float(np.median(r)) * median_chain_length(points, valid)
+    return float(np.median(r)) * median_chain_length(points, valid, views)

@@ -45,23 +45,31 @@ def test_chain_length_is_the_sum_of_the_bones_and_ignores_the_posture(body):
 
 
 def test_standing_height_from_bones_recovers_a_scaled_person_in_any_posture(body):
-    """Triangulated joints of a person in varied postures, in a rig unit 1.3x the metre, with 5 mm
-    noise and a few wild frames: height = median ratio x median bone chain, within 0.5 % (noise
-    lengthens a bone on average by about var/length: 1 cm noise gave 0.8 % high)."""
+    """Three views' bodies of a person in varied postures, each joint's rotation 6 deg off per view
+    (a monocular estimator's pose error), combined (their mean) in a rig unit 1.3x the metre with
+    1 cm of triangulation noise and a few wild frames: height = median ratio x chain within 0.3 %.
+    The plain lengths of the combined bones are off by more (shortened by the views' spread,
+    lengthened by the noise)."""
     rng = np.random.default_rng(1)
     betas = np.zeros(body.num_betas)
     betas[:3] = [1.0, -0.5, 0.3]
-    V, J = _posed(body, betas, rng.normal(0, 0.3, (200, 21, 3)))
+    pose = rng.normal(0, 0.3, (300, 21, 3))
+    V, J = _posed(body, betas, pose)
     H = np.ptp(_posed(body, betas, np.zeros((1, 21, 3)))[0][0, :, 1])
-    ratios = H / chain_length(J, np.ones(J.shape[:2], bool))
-    tri = 1.3 * J + rng.normal(0, 0.005, J.shape)
+    ok = np.ones(J.shape[:2], bool)
+    ratios = H / chain_length(J, ok)
+    views = np.stack([_posed(body, betas, pose + rng.normal(0, np.radians(6), pose.shape))[1] for _ in range(3)], 1)
+    views[::7, 2] = np.nan  # a view missing now and then
+    tri = 1.3 * np.nanmean(views, axis=1) + rng.normal(0, 0.01, J.shape)
     tri[::20] += rng.normal(0, 0.3, tri[::20].shape)  # wild frames (swaps, bad views)
-    got = standing_height_from_bones(tri, np.ones(J.shape[:2], bool), ratios)
-    assert abs(got / (1.3 * H) - 1) < 0.005, (got, 1.3 * H)
+    got = standing_height_from_bones(tri, ok, views, ratios)
+    assert abs(got / (1.3 * H) - 1) < 0.003, (got, 1.3 * H)
+    plain = np.median(ratios) * np.nanmedian(chain_length(tri, ok))
+    assert abs(plain / (1.3 * H) - 1) > 2 * abs(got / (1.3 * H) - 1), (plain, got, 1.3 * H)
     # The head top's height in a bent posture is no measure of it; the bones still are.
     assert np.ptp(V[:, :, 1], axis=1).min() < 0.97 * H
-    assert np.isnan(standing_height_from_bones(tri, np.ones(J.shape[:2], bool), np.array([np.nan])))
-    assert np.isnan(median_chain_length(tri, np.zeros(J.shape[:2], bool)))
+    assert np.isnan(standing_height_from_bones(tri, ok, views, np.array([np.nan])))
+    assert np.isnan(median_chain_length(tri, np.zeros(J.shape[:2], bool), views))
 
 
 def test_standing_heights_of_predictions_match_the_rest_pose(body):
