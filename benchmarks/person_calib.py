@@ -100,7 +100,8 @@ def run_case(out: Path, cameras: int, motion: str, frames: int, dance_file: Path
         res = calibrate_from_people(cams, dets, height_m=h)
         row[f"person_{label}"] = {**summarise(rig_errors(res.rig, sc.rig)), "seconds": round(time.perf_counter() - t0, 1),
                                   "rms_px": round(res.rms_px, 2), "up": res.up_source,
-                                  "estimated_height_m": round(res.estimated_height_m, 3), "warnings": len(res.warnings)}
+                                  "estimated_height_m": round(res.estimated_height_m, 3), "height_from": res.height_source,
+                                  "warnings": len(res.warnings)}
         if label == "height":
             est = res
     row["board"] = summarise(board_errors(sc.rig, np.random.default_rng(seed)))
