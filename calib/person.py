@@ -43,7 +43,7 @@ from scipy.optimize import linear_sum_assignment
 
 from calib.camera import CalibrationError, Camera
 from calib.extrinsics import Edge, Pose, _cam_from_ref, _inv, chordal_mean, rotation_angle_deg, spanning_tree
-from calib.person_height import chain_length, standing_height_from_bones
+from calib.person_height import CHAIN_KEYPOINTS, chain_length, standing_height_from_bones
 from calib.person_world import world_up
 from calib.rig import Rig
 from calib.triangulate import triangulate
@@ -818,10 +818,10 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
     frame_heights = np.array(top_h) - floor if top_h and floor_h else np.zeros(0)
     est_height = float(np.nanpercentile(frame_heights, height_percentile)) if frame_heights.size else float("nan")
     height_source = "head top"
+    one_person = max(np.bincount([p[0] for p in persons])) == 1
     ratios = [d.standing_height_m[t, s] / chain_length(d.points_cam[t, s], d.keypoint_valid[t, s])
               for t, members in persons for ci, s in members
-              if (d := detections[group[ci]]).standing_height_m is not None]
-    one_person = max(np.bincount([p[0] for p in persons])) == 1
+              if (d := detections[group[ci]]).standing_height_m is not None] if max(CHAIN_KEYPOINTS) < Kp else []
     if one_person and ratios:
         views = np.full((len(persons), len(group), Kp, 3), np.nan)  # the monocular bodies, world orientation
         for pi, (t, members) in enumerate(persons):

@@ -30,6 +30,8 @@ SMPL_LEGS = (((7, 4), (4, 1), (1, 0)), ((8, 5), (5, 2), (2, 0)))
 """Per leg, its bones ``(joint, joint)`` from the ankle up to the pelvis."""
 SMPL_SPINE = ((0, 3), (3, 6), (6, 9), (9, 12), (12, 15))
 """The trunk's bones from the pelvis to the head joint."""
+CHAIN_KEYPOINTS = tuple(sorted({j for bones in (*SMPL_LEGS, SMPL_SPINE) for bone in bones for j in bone}))
+"""The keypoints the default chain reads."""
 
 
 def chain_length(points: np.ndarray, valid: np.ndarray, legs: Sequence[Sequence[tuple[int, int]]] = SMPL_LEGS,

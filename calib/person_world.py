@@ -107,7 +107,9 @@ def world_up(P3: np.ndarray, ok3: np.ndarray, *, floor_keypoints: Sequence[int],
             # where the torso's mean axis (it leans with the posture) is 0.7 and 5.0 deg off.
             # Averaged over every frame and foot keypoint, the per-frame noise is a few mm at a
             # pelvis 0.9 m up (a few tenths of a degree). Not along the walk: there the body leans
-            # forward (2 deg on the same joints), and the floor's tilt is the measure.
+            # forward (2 deg on the same joints), and the floor's tilt is the measure; nor the
+            # pelvis path's slope there: triangulated from two cameras its height drifts with the
+            # distance (3.3 deg on the seed-5 capture, the floor 0.6).
             pel = P3[ok3[:, pelvis_keypoint], pelvis_keypoint]
             flat = pel - np.outer(pel @ n, n)
             _, Sp, Vp = np.linalg.svd(flat - flat.mean(0), full_matrices=False)

@@ -131,8 +131,20 @@ def test_noise_free_bodies_give_the_rig_exactly():
     # --height: exact scale from the standing height (here head keypoint to foot keypoint, no surface).
     h = float(J[15, 2] - J[[10, 11], 2].min())
     res2 = calibrate_from_people(list(truth), dets, height_m=h * 1.1)
-    assert res2.scale_source == "height"
+    assert res2.scale_source == "height" and res2.height_source == "head top"
     assert abs(rig_errors(res2.rig, truth)["scale"] - 1.1) < 2e-3
+    # With the predictions' own standing heights: the height from the bone lengths, exact here
+    # (the triangulated bones are the monocular ones), whatever height each prediction states.
+    H = 1.7
+    with_h = {n: PersonDetections(d.points_cam, d.keypoints_px, d.valid, standing_height_m=np.full(d.valid.shape, H))
+              for n, d in dets.items()}
+    res3 = calibrate_from_people(list(truth), with_h)
+    assert res3.height_source == "bone lengths" and abs(res3.estimated_height_m / H - 1) < 1e-4
+    res4 = calibrate_from_people(list(truth), with_h, height_m=H * 1.1)
+    assert abs(rig_errors(res4.rig, truth)["scale"] - 1.1) < 1e-3
+    d = dets["cam0"]
+    with pytest.raises(PersonCalibrationError, match="standing_height_m"):
+        PersonDetections(d.points_cam, d.keypoints_px, d.valid, standing_height_m=np.ones(3))
 
 
 def test_a_walk_along_a_line_takes_the_tilt_across_it_from_the_pelvis_over_the_feet():
@@ -203,13 +215,14 @@ def test_synthetic_capture_rig_within_thresholds(walking_capture):
     assert abs(e["scale"] - 1) < 0.05
     assert e["gravity_deg"] < 3.0 and res.up_source == "floor along the walk, pelvis over the feet across it"
     assert res.frames_used > 250 and res.people_per_frame == 1 and not res.warnings
-    # --height with the true standing height: the height from the bone lengths (measured 0.6 % off,
-    # centres 2.3 cm; the head-top percentile it replaces was 3 % off, 12 cm).
+    # --height with the true standing height: the height from the bone lengths (the head-top
+    # percentile it replaces was 3 % off, centres 12 cm).
     H = _standing_height(walking_capture.truth.betas[0, 0])
     res_h = calibrate_from_people(cams, dets, height_m=H)
     e_h = rig_errors(res_h.rig, walking_capture.rig)
-    assert abs(res.estimated_height_m / H - 1) < 0.01, (res.estimated_height_m, H)
-    assert abs(e_h["scale"] - 1) < 0.01 and max(e_h["center_m"].values()) < 0.035
+    # Measured: 0.2 % (depth scale), scale 0.46 % off and centres 1.9 cm with --height.
+    assert res.height_source == "bone lengths" and abs(res.estimated_height_m / H - 1) < 0.005, (res.estimated_height_m, H)
+    assert abs(e_h["scale"] - 1) < 0.007 and max(e_h["center_m"].values()) < 0.03
 
 
 def test_cli_calibrate_person_writes_the_rig(walking_capture, tmp_path, capsys):
@@ -238,7 +251,7 @@ def test_two_people_are_associated_across_views(tmp_path):
     cap = read_capture(sc.root, load_rig=False, progress=False)
     cams, dets, _, _ = person_inputs(cap)
     res = calibrate_from_people(cams, dets)
-    assert res.people_per_frame == 2
+    assert res.people_per_frame == 2 and res.height_source == "head top"  # bones need one person per frame
     # Both people used: about twice the person-frames of one.
     assert res.points > 1.5 * 24 * res.frames_used
     e = rig_errors(res.rig, sc.rig)
