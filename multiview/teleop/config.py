@@ -137,7 +137,8 @@ class AutoRig:
 
     Attributes:
         seconds: capture time to collect, counted from the first frame set with a person, seconds.
-        height_m: the person's standing height (sole to top of head), metres: exact scale
+        height_m: the person's standing height (sole to top of head), metres: the scale, matched to the
+            height measured from the person's bone lengths
             (``None``: from the predictions' depth).
         intrinsics: a rig file whose intrinsics to use (poses ignored); ``None``: the predictions'
             focal length and the image centre.
