@@ -783,7 +783,8 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
         up, up_source = world_up(P3, ok3, floor_keypoints=[k for k in floor_keypoints if k < Kp], foot_keypoints=feet,
                                  pelvis_keypoint=pelvis_keypoint, neck_keypoint=neck_keypoint,
                                  min_floor_spread_m=min_floor_spread_m, use_both_feet=use_both_feet,
-                                 across_walk=across_walk, min_walk_width_m=min_walk_width_m)
+                                 across_walk=across_walk, min_walk_width_m=min_walk_width_m,
+                                 frames=np.array([t for t, _ in persons]))
     except CalibrationError as exc:
         raise PersonCalibrationError(str(exc)) from exc
     # -- floor height and standing height ------------------------------------------------------------

@@ -12,6 +12,7 @@ reference camera's, metres); output: a unit up vector in that frame and where it
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -49,15 +50,70 @@ def _across_from_pelvis(P3: np.ndarray, ok3: np.ndarray, n: np.ndarray, along: n
     return v / np.linalg.norm(v) if v @ n > 0 else n
 
 
+def _lower_sole(P3: np.ndarray, ok3: np.ndarray, soles: Sequence[int], body_up: np.ndarray,
+                frames: np.ndarray | None, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per row, which sole keypoint is the foot on the floor: ``(rows, keypoints)`` index arrays.
+
+    The lower one, judged by each sole's median height over the frames within ``window`` of the
+    row's (one person per frame, ``frames`` given), else by the row's own heights. Why not the
+    row's own: the lower of two noisy heights is biased down by the noise, which varies along a
+    walk with the distance to the cameras (the triangulated soles scatter 5 cm per frame on two
+    cameras); decided on the neighbouring frames, the choice hardly depends on the frame's own
+    noise (1.0 -> 0.9 deg of gravity on the 2-camera seed-2 capture, a few tenths on the others).
+    """
+    sk = np.asarray(soles)
+    h = np.where(ok3[:, sk], P3[:, sk] @ body_up, np.nan)  # (N, S)
+    judge = h
+    if frames is not None and window > 0 and np.unique(frames).size == len(frames):
+        order = np.argsort(frames)
+        f, hs = np.asarray(frames)[order], h[order]
+        lo, hi = np.searchsorted(f, f - window), np.searchsorted(f, f + window, side="right")
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN window: judged on the row's own
+            med = np.stack([np.nanmedian(hs[a:b], axis=0) for a, b in zip(lo, hi)])
+        judge = np.empty_like(h)
+        judge[order] = med
+        judge = np.where(np.isfinite(judge) & np.isfinite(h), judge, h)
+    rows = np.flatnonzero(np.isfinite(h).any(1))
+    pick = sk[np.argmin(np.where(np.isfinite(judge[rows]), judge[rows], np.inf), axis=1)]
+    return rows, pick
+
+
+def _floor_plane(low: np.ndarray, allsole: np.ndarray | None, body_up: np.ndarray) -> np.ndarray:
+    """Normal (toward ``body_up``) of the least-squares plane through ``low`` (the lower sole
+    keypoint per frame), refit four times on the points near it. With ``allsole`` (every sole
+    keypoint) the refits take every sole point near the plane: both feet when both stand on the
+    floor (the stance width pins the roll about a walking direction), none in a hop."""
+    c = low.mean(0)
+    _, _, Vt = np.linalg.svd(low - c, full_matrices=False)
+    n = Vt[2] * np.sign(Vt[2] @ body_up)
+    pts = low
+    for _ in range(4):
+        dist = (pts - c) @ n
+        near = np.abs(dist) <= max(2.5 * np.median(np.abs(dist)), 0.005)
+        c = pts[near].mean(0)
+        _, _, Vt = np.linalg.svd(pts[near] - c, full_matrices=False)
+        n = Vt[2] * np.sign(Vt[2] @ body_up)
+        if allsole is not None:
+            tol = max(2.5 * float(np.median(np.abs((low - c) @ n))), 0.01)
+            pts = allsole[np.abs((allsole - c) @ n) <= tol]
+    return n
+
+
 def world_up(P3: np.ndarray, ok3: np.ndarray, *, floor_keypoints: Sequence[int], foot_keypoints: Sequence[int],
              pelvis_keypoint: int,
              neck_keypoint: int, min_floor_spread_m: float = 0.1, use_both_feet: bool = True,
-             across_walk: str = "auto", min_walk_width_m: float = 0.1) -> tuple[np.ndarray, str]:
+             across_walk: str = "auto", min_walk_width_m: float = 0.1, frames: np.ndarray | None = None,
+             foot_window: int = 4) -> tuple[np.ndarray, str]:
     """Up from the floor the feet touch over time, or from the torso.
 
     Args:
         P3: ``(N, K, 3)`` triangulated keypoints, one row per person and frame, metres, any frame.
         ok3: ``(N, K)`` bool, the keypoints triangulated.
+        frames: ``(N,)`` int, each row's frame (one person per frame: the rows are then one track);
+            ``None``: rows unrelated in time.
+        foot_window: frames either side over which the lower foot is judged (see
+            :func:`_lower_sole`); 4 frames is 0.13-0.27 s at 30-60 fps, within one stance.
         (the rest: see ``calib.person.calibrate_from_people``)
 
     Returns:
@@ -74,28 +130,14 @@ def world_up(P3: np.ndarray, ok3: np.ndarray, *, floor_keypoints: Sequence[int],
     up, up_source = body_up, "body axis"
     # The floor: per person-frame the lower of the sole keypoints (the foot on the floor), over time.
     soles = list(floor_keypoints)
-    low = np.array([P3[pi, min((k for k in soles if ok3[pi, k]), key=lambda k: P3[pi, k] @ body_up)]
-                    for pi in range(n_rows) if any(ok3[pi, k] for k in soles)]).reshape(-1, 3)
+    low = P3[_lower_sole(P3, ok3, soles, body_up, frames, foot_window)]
     allsole = np.array([P3[pi, k] for pi in range(n_rows) for k in soles if ok3[pi, k]]).reshape(-1, 3)
     if len(low) >= 10:
         c = low.mean(0)
         _, S, Vt = np.linalg.svd(low - c, full_matrices=False)
         n = Vt[2] * np.sign(Vt[2] @ body_up)
         if S[0] / np.sqrt(len(low)) >= min_floor_spread_m and rotation_angle_deg(_rot_between(n, body_up)) < 20:
-            # Least squares plane, refit on the sole keypoints near it: both feet when both stand on
-            # the floor (the stance width is what pins the roll about the walking direction), none in
-            # a hop.
-            pts_f = low
-            for _ in range(4):
-                dist = (pts_f - c) @ n
-                near = np.abs(dist) <= max(2.5 * np.median(np.abs(dist)), 0.005)
-                c = pts_f[near].mean(0)
-                _, _, Vt = np.linalg.svd(pts_f[near] - c, full_matrices=False)
-                n = Vt[2] * np.sign(Vt[2] @ body_up)
-                if use_both_feet:
-                    ref = np.abs((low - c) @ n)
-                    tol = max(2.5 * float(np.median(ref)), 0.01)
-                    pts_f = allsole[np.abs((allsole - c) @ n) <= tol]
+            n = _floor_plane(low, allsole if use_both_feet else None, body_up)
             up, up_source = n, "floor plane"
             # A walk along a line pins the floor's tilt along it only: across it the feet's lateral
             # spread (the stance width, 10-20 cm) is all there is, and the foot keypoints' height
@@ -115,6 +157,12 @@ def world_up(P3: np.ndarray, ok3: np.ndarray, *, floor_keypoints: Sequence[int],
             _, Sp, Vp = np.linalg.svd(flat - flat.mean(0), full_matrices=False)
             width = Sp[1] / np.sqrt(max(len(pel), 1))
             if across_walk == "pelvis" or (across_walk == "auto" and width < min_walk_width_m):
+                # The tilt along the walk from the lower foot alone: the second foot is there for
+                # the stance width (the roll), which the pelvis gives here, and the places where it
+                # stands near the floor too (double support, the turns at the walk's ends) are not
+                # spread evenly along the walk (2.2 deg on the 2-camera seed-2 capture with it, 1.0
+                # without).
+                n = _floor_plane(low, None, body_up)
                 along = Vp[0] - (Vp[0] @ n) * n  # the walk's direction in the floor plane
                 up = _across_from_pelvis(P3, ok3, n, along / np.linalg.norm(along), pelvis_keypoint, foot_keypoints)
                 up_source = "floor along the walk, pelvis over the feet across it"

@@ -150,11 +150,11 @@ def test_noise_free_bodies_give_the_rig_exactly():
 def test_a_walk_along_a_line_takes_the_tilt_across_it_from_the_pelvis_over_the_feet():
     """Walking back and forth along a line, foot keypoints a few cm off per frame (as a monocular
     estimator's are) tilt the floor plane through them about the walking direction; the mean
-    pelvis stands over the mean of the feet across it (along it the floor's tilt stays: 60 frames
+    pelvis stands over the mean of the feet across it (along it the floor's tilt stays: 150 frames
     of 3 cm errors)."""
     truth = ring_rig(3, radius_m=3.5, spread_deg=200, rng=np.random.default_rng(4))
     J = _rest_joints()
-    T = 60
+    T = 150
     rng = np.random.default_rng(5)
     y = 1.2 * np.sin(np.linspace(0, 4 * np.pi, T))  # back and forth along y (facing it), 0.85 m std
     world = J[None] + np.stack([np.zeros(T), y, np.zeros(T)], 1)[:, None]
@@ -277,7 +277,7 @@ def test_mhr_predictions_go_through_the_bridge(tmp_path):
     W = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
     vw, kw = v0 @ W.T, k0 @ W.T
     lift = -vw[:, 2].min()
-    T = 24
+    T = 150
     a = np.linspace(0, 2 * np.pi, T, endpoint=False)
     K = np.array([[1200.0, 0, 959.5], [0, 1200, 539.5], [0, 0, 1]])
     cams = [Camera(f"cam{i}", 1920, 1080, K, np.zeros(0), *look_at(np.array(c), np.array([0, 0, 0.9])))
