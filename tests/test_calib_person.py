@@ -208,12 +208,12 @@ def test_synthetic_capture_rig_within_thresholds(walking_capture):
     assert all("focal_length" in n for n in notes)
     res = calibrate_from_people(cams, dets)
     e = rig_errors(res.rig, walking_capture.rig)
-    # Measured (deterministic): 0.74 deg, 1.2 cm, scale 0.3 % off, gravity 2.2 deg (the issue asks
+    # Measured (deterministic): 0.74 deg, 1.2 cm, scale 0.3 % off, gravity 1.1 deg (the issue asks
     # <= 1 deg for gravity: not met on this rig, the floor's tilt along the walk; docs/calibration.md).
     assert max(e["relative_rotation_deg"].values()) < 1.0
     assert max(e["center_m"].values()) < 0.03
     assert abs(e["scale"] - 1) < 0.05
-    assert e["gravity_deg"] < 3.0 and res.up_source == "floor along the walk, pelvis over the feet across it"
+    assert e["gravity_deg"] < 1.5 and res.up_source == "floor along the walk, pelvis over the feet across it"
     assert res.frames_used > 250 and res.people_per_frame == 1 and not res.warnings
     # --height with the true standing height: the height from the bone lengths (the head-top
     # percentile it replaces was 3 % off, centres 12 cm).
