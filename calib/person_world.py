@@ -1,10 +1,11 @@
 """The world's up direction from people's triangulated keypoints (``calib.person``'s world frame).
 
-Up is the normal of the floor the feet touch over time: per frame the lower sole keypoint stands
-on it, and a plane through those over time (refit on both feet where both are near it) gives the
-floor. For a walk along a line the plane keeps only its tilt along the walk; across it, up tilts so
-the mean pelvis stands over the mean of the feet (see :func:`world_up`). With no spread of the
-feet at all, the torso's mean axis (posture-dependent: a few degrees).
+Up is the normal of the floor the feet touch over time: per frame the lower sole keypoint (judged
+over the neighbouring frames, :func:`_lower_sole`) stands on it, and a plane through those over
+time (refit on both feet where both are near it) gives the floor. For a walk along a line the
+plane, through the lower sole only, keeps only its tilt along the walk; across it, up tilts so the
+mean pelvis stands over the mean of the feet (see :func:`world_up`). With no spread of the feet at
+all, the torso's mean axis (posture-dependent: a few degrees).
 
 Input: one row of triangulated keypoints per person and frame, in any Euclidean frame (the
 reference camera's, metres); output: a unit up vector in that frame and where it came from.
@@ -59,7 +60,8 @@ def _lower_sole(P3: np.ndarray, ok3: np.ndarray, soles: Sequence[int], body_up: 
     row's own: the lower of two noisy heights is biased down by the noise, which varies along a
     walk with the distance to the cameras (the triangulated soles scatter 5 cm per frame on two
     cameras); decided on the neighbouring frames, the choice hardly depends on the frame's own
-    noise (1.0 -> 0.9 deg of gravity on the 2-camera seed-2 capture, a few tenths on the others).
+    noise (gravity 0.5 -> 0.3, 0.6 -> 0.3 and 0.6 -> 0.2 deg on three of the benchmark's walks; the
+    2-camera seed-2 one stays at its noise floor, 1.0 -> 1.1; docs/calibration.md).
     """
     sk = np.asarray(soles)
     h = np.where(ok3[:, sk], P3[:, sk] @ body_up, np.nan)  # (N, S)
