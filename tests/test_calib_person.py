@@ -70,6 +70,19 @@ def test_adjustment_jacobian_matches_finite_differences(monkeypatch):
     assert np.abs(Ja - Jn).max() < 1e-5 * np.abs(Jn).max()
 
 
+def _standing_height(betas: np.ndarray) -> float:
+    """The stand-in body's standing height (rest pose, sole to top of head) for ``betas``, metres."""
+    import torch
+
+    from fusion_model.body import load_body_model
+
+    body = load_body_model("standin")
+    with torch.no_grad():
+        v = body(torch.eye(3, dtype=body.dtype)[None], torch.eye(3, dtype=body.dtype).expand(1, 21, 3, 3),
+                 torch.as_tensor(np.asarray(betas)[None], dtype=body.dtype)).vertices.numpy()[0]
+    return float(np.ptp(v[:, 1]))  # SMPL frame: y up
+
+
 def _rest_joints() -> np.ndarray:
     """The stand-in body's 24 rest joints, world z up, lowest foot joint 3 cm above the floor."""
     import torch
@@ -118,17 +131,30 @@ def test_noise_free_bodies_give_the_rig_exactly():
     # --height: exact scale from the standing height (here head keypoint to foot keypoint, no surface).
     h = float(J[15, 2] - J[[10, 11], 2].min())
     res2 = calibrate_from_people(list(truth), dets, height_m=h * 1.1)
-    assert res2.scale_source == "height"
+    assert res2.scale_source == "height" and res2.height_source == "head top"
     assert abs(rig_errors(res2.rig, truth)["scale"] - 1.1) < 2e-3
+    # With the predictions' own standing heights: the height from the bone lengths, exact here
+    # (the triangulated bones are the monocular ones), whatever height each prediction states.
+    H = 1.7
+    with_h = {n: PersonDetections(d.points_cam, d.keypoints_px, d.valid, standing_height_m=np.full(d.valid.shape, H))
+              for n, d in dets.items()}
+    res3 = calibrate_from_people(list(truth), with_h)
+    assert res3.height_source == "bone lengths" and abs(res3.estimated_height_m / H - 1) < 1e-4
+    res4 = calibrate_from_people(list(truth), with_h, height_m=H * 1.1)
+    assert abs(rig_errors(res4.rig, truth)["scale"] - 1.1) < 1e-3
+    d = dets["cam0"]
+    with pytest.raises(PersonCalibrationError, match="standing_height_m"):
+        PersonDetections(d.points_cam, d.keypoints_px, d.valid, standing_height_m=np.ones(3))
 
 
-def test_a_walk_along_a_line_takes_the_tilt_across_it_from_the_torso():
+def test_a_walk_along_a_line_takes_the_tilt_across_it_from_the_pelvis_over_the_feet():
     """Walking back and forth along a line, foot keypoints a few cm off per frame (as a monocular
-    estimator's are) tilt the floor plane through them about the walking direction; an upright
-    torso is level across it (along it the floor's tilt stays: 60 frames of 3 cm errors)."""
+    estimator's are) tilt the floor plane through them about the walking direction; the mean
+    pelvis stands over the mean of the feet across it (along it the floor's tilt stays: 150 frames
+    of 3 cm errors)."""
     truth = ring_rig(3, radius_m=3.5, spread_deg=200, rng=np.random.default_rng(4))
     J = _rest_joints()
-    T = 60
+    T = 150
     rng = np.random.default_rng(5)
     y = 1.2 * np.sin(np.linspace(0, 4 * np.pi, T))  # back and forth along y (facing it), 0.85 m std
     world = J[None] + np.stack([np.zeros(T), y, np.zeros(T)], 1)[:, None]
@@ -141,7 +167,7 @@ def test_a_walk_along_a_line_takes_the_tilt_across_it_from_the_torso():
     cams = [c.with_pose(np.eye(3), np.zeros(3)) for c in truth]
     auto = calibrate_from_people(cams, dets)
     floor = calibrate_from_people(cams, dets, across_walk="floor")
-    assert auto.up_source == "floor along the walk, torso across it" and floor.up_source == "floor plane"
+    assert auto.up_source == "floor along the walk, pelvis over the feet across it" and floor.up_source == "floor plane"
     g_auto, g_floor = rig_errors(auto.rig, truth)["gravity_deg"], rig_errors(floor.rig, truth)["gravity_deg"]
     assert g_auto < 0.5 and g_floor > 2 * g_auto, (g_auto, g_floor)
     with pytest.raises(ValueError, match="across_walk"):
@@ -182,13 +208,21 @@ def test_synthetic_capture_rig_within_thresholds(walking_capture):
     assert all("focal_length" in n for n in notes)
     res = calibrate_from_people(cams, dets)
     e = rig_errors(res.rig, walking_capture.rig)
-    # Measured (deterministic): 0.74 deg, 1.2 cm, scale 0.3 % off, gravity 4.0 deg (the issue asks
-    # <= 1 deg for gravity: not met, docs/calibration.md).
+    # Measured (deterministic): 0.74 deg, 1.2 cm, scale 0.3 % off, gravity 1.1 deg (the issue asks
+    # <= 1 deg for gravity: not met on this rig, the floor's tilt along the walk; docs/calibration.md).
     assert max(e["relative_rotation_deg"].values()) < 1.0
     assert max(e["center_m"].values()) < 0.03
     assert abs(e["scale"] - 1) < 0.05
-    assert e["gravity_deg"] < 6.0
+    assert e["gravity_deg"] < 1.5 and res.up_source == "floor along the walk, pelvis over the feet across it"
     assert res.frames_used > 250 and res.people_per_frame == 1 and not res.warnings
+    # --height with the true standing height: the height from the bone lengths (the head-top
+    # percentile it replaces was 3 % off, centres 12 cm).
+    H = _standing_height(walking_capture.truth.betas[0, 0])
+    res_h = calibrate_from_people(cams, dets, height_m=H)
+    e_h = rig_errors(res_h.rig, walking_capture.rig)
+    # Measured: 0.2 % (depth scale), scale 0.46 % off and centres 1.9 cm with --height.
+    assert res.height_source == "bone lengths" and abs(res.estimated_height_m / H - 1) < 0.005, (res.estimated_height_m, H)
+    assert abs(e_h["scale"] - 1) < 0.007 and max(e_h["center_m"].values()) < 0.03
 
 
 def test_cli_calibrate_person_writes_the_rig(walking_capture, tmp_path, capsys):
@@ -217,7 +251,7 @@ def test_two_people_are_associated_across_views(tmp_path):
     cap = read_capture(sc.root, load_rig=False, progress=False)
     cams, dets, _, _ = person_inputs(cap)
     res = calibrate_from_people(cams, dets)
-    assert res.people_per_frame == 2
+    assert res.people_per_frame == 2 and res.height_source == "head top"  # bones need one person per frame
     # Both people used: about twice the person-frames of one.
     assert res.points > 1.5 * 24 * res.frames_used
     e = rig_errors(res.rig, sc.rig)
@@ -243,7 +277,7 @@ def test_mhr_predictions_go_through_the_bridge(tmp_path):
     W = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
     vw, kw = v0 @ W.T, k0 @ W.T
     lift = -vw[:, 2].min()
-    T = 24
+    T = 150
     a = np.linspace(0, 2 * np.pi, T, endpoint=False)
     K = np.array([[1200.0, 0, 959.5], [0, 1200, 539.5], [0, 0, 1]])
     cams = [Camera(f"cam{i}", 1920, 1080, K, np.zeros(0), *look_at(np.array(c), np.array([0, 0, 0.9])))
