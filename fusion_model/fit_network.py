@@ -14,7 +14,9 @@ reference's own part frames:
 
 A shared encoder maps that row to a feature (256); a confidence head gives one logit per view; the
 softmax over the available views weights the sum of features; the decoder gives per-part
-corrections (6D, applied in each part's frame: ``G_j = Ref_j C_j``) and a shape correction. The
+corrections (6D, applied in each part's frame: ``G_j = Ref_j C_j``) and a shape correction.
+Trained on all 22 parts, it is applied to the joints' rotations relative to their parents only:
+the fused body keeps the reference's global orientation (:meth:`FitFusionNet.forward`). The
 correction is the decoder's output minus its output for the same cameras with no disagreement
 (every residual zero), so views that agree -- clean input, or a single view -- get none: the
 answer is then the fit's, exactly, whatever the pose. Nothing the network sees depends on where
@@ -29,17 +31,18 @@ single-view path, bit for bit.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import nn
 
 from fusion_model._checks import check_shape
+from fusion_model.linalg import exporting
 from fusion_model.network import _IDENTITY_6D, FusionNet, _Encoder
 from fusion_model.rotations import matrix_to_rot6d, rot6d_to_matrix
 from fusion_model.skeleton import NUM_BODY_JOINTS
 from fusion_model.surface_fit import POSED_PARTS, local_from_part_rotations
-from fusion_model.view_fusion import JointsFn, fuse_fits
+from fusion_model.view_fusion import JointsFn, fuse_fits, resolve_swaps
 
 
 @dataclass(frozen=True)
@@ -71,12 +74,16 @@ class ViewFits:
         offsets: ``[B, V, 3]`` metres, from each camera's centre to its view's surface centroid.
         cam_R: ``[B, V, 3, 3]`` ``R_cam_from_world`` (the camera axes the global rotation error is
             drawn in).
+        rotation_cov: ``[22, 3, 3]`` the fit's own rotation error per unit surface noise
+            (:attr:`fusion_model.surface_fit.SurfaceFit.rotation_cov`), or ``None`` (fits taken as
+            exact: the body's own parameters).
     """
 
     part_rotations: torch.Tensor
     betas: torch.Tensor
     offsets: torch.Tensor
     cam_R: torch.Tensor
+    rotation_cov: torch.Tensor | None = None
 
     @property
     def view_dirs(self) -> torch.Tensor:
@@ -138,15 +145,27 @@ class FitFusionNet(nn.Module):
         corr = rot6d_to_matrix(out[..., : 6 * POSED_PARTS].unflatten(-1, (POSED_PARTS, 6)))
         return ref_rot @ corr, ref_betas + out[..., 6 * POSED_PARTS:]
 
-    def forward(self, fits: ViewFits, mask: torch.Tensor,
-                joints: JointsFn) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(self, fits: ViewFits, mask: torch.Tensor, joints: JointsFn,
+                correct_orientation: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Fuse: (part rotations ``[B, 22, 3, 3]`` world, betas ``[B, S]``, view weights ``[B, V]``,
         confidence logits ``[B, V]``, ``-inf`` where masked). ``joints`` poses the body model
-        (the reference fusion needs its joints, :func:`fusion_model.view_fusion.fuse_fits`)."""
+        (the reference fusion needs its joints, :func:`fusion_model.view_fusion.fuse_fits`).
+
+        The network is trained to correct all 22 parts (``correct_orientation=True``, the
+        training's losses are in the world frame); fusing keeps the reference's global
+        orientation and the joints' corrected rotations relative to their parents (every part
+        turned by ``Ref_0 G_0^T``): the learned orientation correction made the orientation and
+        the joints worse on every set measured, procedural and real (``docs/fusion_model.md``).
+        """
         check_shape(fits.part_rotations, ["B", "V", POSED_PARTS, 3, 3], "part_rotations")
         mask = mask.bool()
+        if fits.part_rotations.shape[1] >= 3 or exporting():      # it takes three views (a graph: any count)
+            fits = replace(fits, part_rotations=resolve_swaps(fits.part_rotations, mask))
         ref_rot, ref_betas = fuse_fits(fits, mask, joints)
-        return self._fuse(fits, mask, ref_rot, ref_betas)
+        rot, betas, weights, logits = self._fuse(fits, mask, ref_rot, ref_betas)
+        if not correct_orientation:
+            rot = (ref_rot[:, 0] @ rot[:, 0].transpose(-1, -2))[:, None] @ rot
+        return rot, betas, weights, logits
 
     def _fuse(self, fits: ViewFits, mask: torch.Tensor, ref_rot: torch.Tensor,
               ref_betas: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -239,7 +239,7 @@ class FusionModel(nn.Module):
         clean = pts_world.masked_fill(~mask[..., None, None], 0.0)
         fit = self.surface_fit(clean)
         offsets = (clean.mean(2) - centres).masked_fill(~mask[..., None], 1.0)
-        return ViewFits(fit.part_rotations, fit.betas, offsets, cam_R)
+        return ViewFits(fit.part_rotations, fit.betas, offsets, cam_R, self.surface_fit.rotation_cov)
 
     def _fuse_fit(self, pts: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor, mask: torch.Tensor, *,
                   in_camera: bool, refine: bool, return_vertices: bool) -> FusedBody:

@@ -109,6 +109,12 @@ class SurfaceFit(nn.Module):
         shape_stride: the shape solve reads every this many points (the rotations read all): 11
             coefficients do not need a thousand points, and that solve's ``[S, N, 3]`` products
             were most of the fit's memory traffic.
+
+    Attributes:
+        rotation_cov: ``[22, 3, 3]`` rad^2 per m^2: the covariance of each fitted part rotation's
+            error (a right perturbation, the rest frame) per unit variance of independent noise
+            on the points' coordinates, to first order (feet, neck, collars, head and wrists,
+            fitted from few points, are 5-9 deg off at 4 mm of noise; the trunk under 1 deg).
     """
 
     def __init__(self, arrays, indices: np.ndarray, *, smoothness: float = 1e-5, shape_prior: float = 1e-3,
@@ -174,6 +180,14 @@ class SurfaceFit(nn.Module):
         self.register_buffer("chain_t", t(chain.T), persistent=False)                     # [24, 24]
         self.register_buffer("rest_joints_t", t(rest_joints.transpose(0, 2, 1)), persistent=False)  # [S+1, 3, 24]
         self.register_buffer("bone_parent", t(bone_parent, torch.long), persistent=False)
+        # The rotations' own error from noise on the points, to first order: each part's linear part
+        # is X P_j (P_j [N, 3] of the pseudo-inverse), so i.i.d. noise of variance s^2 per coordinate
+        # gives M = R^T dA rows of covariance s^2 Q_j, Q_j = P_j^T P_j, and the rotation's
+        # right perturbation vee(skew(M)) the covariance s^2 (tr(Q_j) I - Q_j) / 4.
+        P = pinv.T.reshape(N, NUM_JOINTS, 4)[:, :POSED_PARTS, :3]
+        Q = np.einsum("njk,njl->jkl", P, P)
+        self.register_buffer("rotation_cov", t(0.25 * (np.trace(Q, axis1=1, axis2=2)[:, None, None] * np.eye(3) - Q)),
+                             persistent=False)                                     # [22, 3, 3]
 
     @property
     def num_points(self) -> int:

@@ -194,7 +194,8 @@ class _FitStep(nn.Module):
         return self.body.joints(_rot_mats(go, bp), betas)
 
     def forward(self, fits: ViewFits, mask: torch.Tensor):
-        rot, betas, weights, logits = self.net(fits, mask, self.joints)
+        # Trained on all 22 parts (world-frame losses); validated as it fuses, orientation kept.
+        rot, betas, weights, logits = self.net(fits, mask, self.joints, correct_orientation=self.net.training)
         # A view alone is its own fit (the network corrects only disagreement), so the single-view
         # path and the confidence targets read the fits themselves, for the first quarter of the
         # batch as before.
@@ -342,7 +343,8 @@ class Trainer:
         views = dict(zip(names, per_view))
         if self.fitter is not None:
             # Camera centres are stored relative to each view's centroid: camera -> body is -C.
-            fits = ViewFits(views["fit_rot"], views["fit_betas"], -views["cam_C"], views["cam_R"])
+            fits = ViewFits(views["fit_rot"], views["fit_betas"], -views["cam_C"], views["cam_R"],
+                            self.fitter.rotation_cov.to(mask.device))
             R = torch.eye(3, device=mask.device).expand(mask.shape[0], 3, 3)
             return (*self.step_module(fits, mask), mask, R)
         pts, R, dirs = self._canonical(mask, views["points"], views["cam_R"], views["cam_C"])

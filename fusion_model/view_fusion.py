@@ -8,10 +8,13 @@ information, not averaged: per joint (rotation relative to its parent, where suc
 independent from joint to joint) the linearised weighted least squares
 
     eps = (sum_v I_v)^-1 sum_v I_v log(R_v R_ref^T),   I_v = Cov_v^-1,
-    Cov_v = s_v^2 (sigma_iso^2 I + sigma_depth^2 a_v a_v^T)      (parent frame)
+    Cov_v = s_v^2 (sigma_iso^2 I + sigma_depth^2 a_v a_v^T) + C_fit      (parent frame)
 
-with ``a_v`` the view's depth-ambiguous axis and ``s_v`` its difficulty (distal, self-occluded
-joints and back views are worse), and for the global orientation ``Cov_v = b_v^2 R_v^T diag(
+with ``a_v`` the view's depth-ambiguous axis, ``s_v`` its difficulty (distal, self-occluded
+joints and back views are worse) and ``C_fit`` the closed-form fit's own error on the error
+model's surface noise (the same for every view; from the fit's pseudo-inverse,
+:attr:`~fusion_model.surface_fit.SurfaceFit.rotation_cov`: 5-9 deg for the feet, neck, collars,
+head and wrists, which few points determine, so there the views weigh nearly alike), and for the global orientation ``Cov_v = b_v^2 R_v^T diag(
 sigma_x^2, sigma_y^2, sigma_z^2) R_v`` in the camera's axes. The covariance is the package's
 monocular error model (:mod:`fusion_model.synth.errors`, tuned to SAM 3D Body's published error
 levels) evaluated on the current estimate, through the same functions that model uses
@@ -33,10 +36,15 @@ import numpy as np
 import roma
 import torch
 
-from fusion_model.linalg import solve_3x3
+from fusion_model.linalg import inv_3x3, solve_3x3
 from fusion_model.rotations import nearest_rotation, rotation_exp
+from fusion_model.skeleton import NUM_BODY_JOINTS, PARENTS
 from fusion_model.surface_fit import local_from_part_rotations, part_rotations_from_local
-from fusion_model.synth.errors import DEFAULT_ERRORS, ErrorModel, depth_ambiguous_axes, view_difficulty
+from fusion_model.synth.errors import (_LEG_MASK, DEFAULT_ERRORS, ErrorModel, depth_ambiguous_axes, mirror_pose,
+                                       view_difficulty)
+
+_LEG_BODY = torch.nonzero(_LEG_MASK)[:, 0]      # the leg joints' places in a 21-joint body pose
+_PARENT_PART = torch.as_tensor(PARENTS[1:1 + NUM_BODY_JOINTS])
 
 JointsFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 """``(global_orient [B, 3, 3], body_pose [B, 21, 3, 3], betas [B, S]) -> joints [B, 24, 3]``
@@ -60,13 +68,56 @@ def _info_weighted_step(R_views: torch.Tensor, R_ref: torch.Tensor, info: torch.
     return rotation_exp(step) @ R_ref
 
 
+def resolve_swaps(part_rotations: torch.Tensor, mask: torch.Tensor, ratio: float = 0.5) -> torch.Tensor:
+    """Undo the one view per frame whose legs are confused left/right against two or more others.
+
+    A left/right leg confusion (the classic monocular swap, ``synth.errors.mirror_pose``) is no
+    small error a weighting can average away: the views' legs then disagree by the mirror of the
+    pose, and weighting hips and knees separately can pick one view's thigh and the other's shin.
+    The view whose mirrored legs agree with the other available views (sum of squared chordal
+    distances of the eight leg rotations relative to their parents) at least ``1 / ratio`` times
+    better than its legs as predicted is mirrored back, the most improved one if several qualify.
+    It takes three available views: of two that disagree that way, each mirrored agrees with the
+    other, and nothing in the views says which one is confused (mirroring either was measured
+    worse than leaving the pair to the weighting, ``docs/fusion_model.md``). Views that agree, and
+    so clean input and a single view, are left exactly as they are.
+
+    Args:
+        part_rotations: ``[B, V, 22, 3, 3]`` each view's part rotations (world).
+        mask: ``[B, V]`` bool, available views.
+        ratio: how much better the mirrored legs must agree.
+
+    Returns:
+        ``[B, V, 22, 3, 3]`` with the chosen view's legs mirrored.
+    """
+    local = local_from_part_rotations(part_rotations)
+    body = local[:, :, 1:]
+    mirrored = mirror_pose(body)
+    legs = _LEG_BODY.to(body.device)
+    views = torch.arange(mask.shape[1], device=mask.device)
+    pair = mask[:, :, None] & mask[:, None, :] & (views[:, None] != views[None, :])
+
+    def disagreement(a: torch.Tensor) -> torch.Tensor:
+        # Over the leg joints and the other views: ||R_v - R_u||_F^2 = 6 - 2 tr(R_v^T R_u).
+        tr = torch.einsum("bvjik,bujik->bvu", a.index_select(2, legs), body.index_select(2, legs))
+        return ((6.0 * len(legs) - 2.0 * tr) * pair).sum(-1)                        # [B, V]
+
+    as_is, flipped = disagreement(body), disagreement(mirrored)
+    candidate = (flipped < ratio * as_is) & mask & (mask.sum(1, keepdim=True) >= 3)
+    gain = torch.where(candidate, as_is - flipped, torch.full_like(as_is, -1.0))
+    flip = (torch.nn.functional.one_hot(gain.argmax(1), mask.shape[1]).bool() & candidate)[..., None, None, None]
+    return torch.where(flip, part_rotations_from_local(local[:, :, 0], mirrored), part_rotations)
+
+
 def fuse_fits(fits, mask: torch.Tensor, joints: JointsFn, errors: ErrorModel = DEFAULT_ERRORS,
               rounds: int = 2) -> tuple[torch.Tensor, torch.Tensor]:
     """Fuse the views' fits (a :class:`fusion_model.fit_network.ViewFits`) as the module doc says.
 
     Args:
         fits: per view ``part_rotations [B, V, 22, 3, 3]`` and ``betas [B, V, S]`` (world axes),
-            ``offsets [B, V, 3]`` (camera centre -> body, metres), ``cam_R [B, V, 3, 3]``.
+            ``offsets [B, V, 3]`` (camera centre -> body, metres), ``cam_R [B, V, 3, 3]`` and
+            optionally the fit's ``rotation_cov [22, 3, 3]`` (without it, the fits are taken as
+            exact).
         mask: ``[B, V]`` bool, available views (at least one per row; others may hold anything).
         joints: the body model's joints (:data:`JointsFn`).
         errors: the error model whose covariance weights the views.
@@ -91,15 +142,29 @@ def fuse_fits(fits, mask: torch.Tensor, joints: JointsFn, errors: ErrorModel = D
     rot_var = torch.tensor(np.deg2rad(errors.rot_deg), dtype=dt, device=dev) ** 2
     # Cameras relative to the body (the error model needs only differences).
     cam_rel = -fits.offsets
+    fit_cov = getattr(fits, "rotation_cov", None)
+    if fit_cov is not None and errors.surface_m > 0:
+        # A parent's right perturbation is its joint's left one, in the parent's frame.
+        fit_cov = fit_cov.to(dt) * errors.surface_m ** 2
+        fit_parent, fit_child = fit_cov.index_select(0, _PARENT_PART.to(dev)), fit_cov[1:]
+    else:
+        fit_cov = None
     for _ in range(rounds):
         J = joints(go, bp, betas)
         J = J - J[:, :1]
         boost, scale, _ = view_difficulty(errors, go, J, cam_rel)
         axes = depth_ambiguous_axes(go, bp, J, cam_rel)                        # [B, V, 21, 3] parent frames
-        # The inverses in closed form: Sherman-Morrison for ``iso I + depth a a^T`` (|a| = 1, or
-        # 0 for the leaves), and ``R^T diag(1 / var) R`` for the orientation.
         aa = axes[..., :, None] * axes[..., None, :]
-        info = (eye - depth / (iso + depth) * aa) / (iso * scale[..., None, None].pow(2))
+        if fit_cov is None:
+            # Sherman-Morrison for ``iso I + depth a a^T`` (|a| = 1, or 0 for the leaves).
+            info = (eye - depth / (iso + depth) * aa) / (iso * scale[..., None, None].pow(2))
+        else:
+            # Plus the fit's own error, the same for every view (so where it dominates, the views
+            # weigh alike): parent's and joint's, the joint's carried into the parent's frame.
+            local_j = bp[:, None]                                                       # [B, 1, 21, 3, 3]
+            fit_j = fit_parent + local_j @ fit_child @ local_j.transpose(-1, -2)
+            info = inv_3x3(scale[..., None, None].pow(2) * (iso * eye + depth * aa) + fit_j)
+        # The orientation's inverse in closed form, ``R^T diag(1 / var) R``.
         bp = _info_weighted_step(bp_v, bp, info * mask[:, :, None, None, None])
         info_g = (fits.cam_R.transpose(-1, -2) / (rot_var * boost[..., None].pow(2))[..., None, :]) @ fits.cam_R
         go = _info_weighted_step(go_v, go, info_g * mask[:, :, None, None])
@@ -111,4 +176,4 @@ def fuse_fits(fits, mask: torch.Tensor, joints: JointsFn, errors: ErrorModel = D
     return part_rotations_from_local(go, bp), betas
 
 
-__all__ = ["fuse_fits", "JointsFn"]
+__all__ = ["fuse_fits", "resolve_swaps", "JointsFn"]

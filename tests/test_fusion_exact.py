@@ -101,11 +101,12 @@ def test_one_view_masked_is_the_single_view_path(model):
 def test_a_much_worse_view_among_three_gets_the_least_weight(model):
     # The same bodies and cameras, one view's errors x 3. With two views nothing tells which one
     # is wrong but the cameras' geometry (mvfuse eval's weight/error correlation measures that);
-    # with three, the two that agree outvote it.
+    # with three, the two that agree outvote it. 256 frames: at 64 the share of frames moved by
+    # +-0.1 between two trainings of the same configuration.
     three = SynthGenerator(model.body_arrays, model.indices.numpy(), SynthConfig(errors=replace(DEFAULT_ERRORS, miss_prob=0)),
-                           seed=8).batch(64, num_views=3)
+                           seed=8).batch(256, num_views=3)
     worse = SynthGenerator(model.body_arrays, model.indices.numpy(),
-                           SynthConfig(errors=replace(DEFAULT_ERRORS.scaled(3.0), miss_prob=0)), seed=8).batch(64, num_views=3)
+                           SynthConfig(errors=replace(DEFAULT_ERRORS.scaled(3.0), miss_prob=0)), seed=8).batch(256, num_views=3)
     assert torch.equal(worse.joints, three.joints)
     pts = three.points.clone()
     pts[:, 2] = worse.points[:, 2]

@@ -61,3 +61,23 @@ def test_nearest_rotation_matches_roma_and_handles_degenerate_matrices():
     out = nearest_rotation(special)
     assert torch.isfinite(out).all()
     assert torch.allclose(torch.det(out), torch.ones(3), atol=1e-5)
+
+
+def test_rotation_covariance_matches_the_fit_on_noisy_surfaces():
+    # A second route to the same number: fit the same bodies with and without independent noise
+    # on the points, and compare each part's rotation error with the closed-form covariance.
+    arrays, _ = standin()
+    b = _clean_bodies(n=192, seed=4)
+    fitter = SurfaceFit(arrays, indices(N))
+    sigma = 0.004
+    noisy = b.gt_points + sigma * torch.randn(b.gt_points.shape, generator=torch.Generator().manual_seed(0))
+    clean, fit = fitter(b.gt_points), fitter(noisy)
+    # Right perturbation: clean^T noisy, as an axis-angle vector per part.
+    err = roma.rotmat_to_rotvec(clean.part_rotations.transpose(-1, -2) @ fit.part_rotations)      # [B, 22, 3]
+    measured = (err.pow(2).sum(-1).mean(0)).sqrt()                                               # rms angle
+    predicted = (sigma ** 2 * fitter.rotation_cov.diagonal(dim1=-2, dim2=-1).sum(-1)).sqrt()
+    ratio = measured / predicted
+    assert float(ratio.min()) > 0.8 and float(ratio.max()) < 1.25, ratio
+    # The parts few points determine are the ones it flags: feet, neck, head, wrists (22 parts, ids).
+    worst = set(predicted.topk(6).indices.tolist())
+    assert worst <= {10, 11, 12, 13, 14, 15, 20, 21}, worst

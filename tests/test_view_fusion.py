@@ -9,10 +9,10 @@ from fusion_model.fit_network import ViewFits
 from fusion_model.metrics import mpjpe
 from fusion_model.root import camera_centres
 from fusion_model.surface_fit import local_from_part_rotations, part_rotations_from_local
-from fusion_model.synth.errors import DEFAULT_ERRORS, NO_ERRORS
+from fusion_model.synth.errors import DEFAULT_ERRORS, NO_ERRORS, mirror_pose
 from fusion_model.synth.generator import SynthConfig, SynthGenerator
 from fusion_model.synth.posing import SubsetBody
-from fusion_model.view_fusion import fuse_fits
+from fusion_model.view_fusion import fuse_fits, resolve_swaps
 
 from _fusion_helpers import indices, standin
 
@@ -64,3 +64,38 @@ def test_realistic_errors_beat_the_plain_mean():
     fused = _mpjpe(*fuse_fits(fits, b.mask, joints), b, joints)
     mean = _mpjpe(*fuse_fits(fits, b.mask, joints, rounds=0), b, joints)
     assert fused < 0.95 * mean, (fused, mean)
+
+
+def _swapped_first_view(views: int, n: int = 96):
+    """Error-free views except that view 0's legs are confused left/right in every frame."""
+    b, fits, joints = _setup(replace(NO_ERRORS, pose_deg=0.5), n=n, views=views, seed=3)
+    local = local_from_part_rotations(fits.part_rotations)
+    swapped = part_rotations_from_local(local[:, 0, 0], mirror_pose(local[:, 0, 1:]))
+    parts = torch.cat([swapped[:, None], fits.part_rotations[:, 1:]], 1)
+    return b, replace(fits, part_rotations=parts), joints
+
+
+def test_a_view_with_confused_legs_is_mirrored_back_by_three_views():
+    b, fits, joints = _swapped_first_view(3)
+    moving = (mirror_pose(b.body_pose) - b.body_pose).flatten(1).norm(dim=1) > 0.3     # asymmetric legs
+    assert int(moving.sum()) > 20
+    resolved = resolve_swaps(fits.part_rotations, b.mask)
+    torch.testing.assert_close(resolved[moving, 0], part_rotations_from_local(
+        b.view_global_orient[moving, 0], b.view_body_pose[moving, 0]), atol=1e-4, rtol=0)
+    assert torch.equal(resolved[:, 1:], fits.part_rotations[:, 1:])
+    before = _mpjpe(*fuse_fits(fits, b.mask, joints), b, joints)
+    after = _mpjpe(*fuse_fits(replace(fits, part_rotations=resolved), b.mask, joints), b, joints)
+    assert after < 0.005 and after < 0.2 * before, (after, before)     # the noise level alone: 3 mm
+
+
+def test_two_views_and_agreeing_views_are_left_as_they_are():
+    b, fits, _ = _swapped_first_view(2)
+    # Each of two views mirrored agrees with the other: nothing says which one is confused.
+    assert torch.equal(resolve_swaps(fits.part_rotations, b.mask), fits.part_rotations)
+    b3, fits3, _ = _setup(replace(DEFAULT_ERRORS, swap_prob=0.0), views=3)
+    assert torch.equal(resolve_swaps(fits3.part_rotations, b3.mask), fits3.part_rotations)
+    # Two available views out of three (the confused one among them): left alone too.
+    b, fits, _ = _swapped_first_view(3)
+    two = b.mask.clone()
+    two[:, 2] = False
+    assert torch.equal(resolve_swaps(fits.part_rotations, two), fits.part_rotations)

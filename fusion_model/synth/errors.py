@@ -48,6 +48,9 @@ _CHILD = tuple(12 if j == 9 else next((c for c, p in enumerate(PARENTS) if p == 
 _JOINT_SCALE_T = torch.from_numpy(_JOINT_SCALE)
 _CHILD_IDX = torch.as_tensor([max(c, 0) for c in _CHILD])
 _LEAF = torch.as_tensor([c < 0 for c in _CHILD])
+_LEG_MIRROR_PERM = torch.as_tensor([MIRROR[j] - 1 if j in _LEG_JOINTS else j - 1 for j in range(1, 1 + NUM_BODY_JOINTS)])
+_LEG_MASK = torch.as_tensor([j in _LEG_JOINTS for j in range(1, 1 + NUM_BODY_JOINTS)])
+_MIRROR_SIGNS = torch.tensor([[1.0, -1.0, -1.0], [-1.0, 1.0, 1.0], [-1.0, 1.0, 1.0]])   # m_i m_k, m = (-1, 1, 1)
 
 
 @dataclass(frozen=True)
@@ -111,13 +114,18 @@ def mirror_pose(body_pose: torch.Tensor, joints: tuple[int, ...] = _LEG_JOINTS) 
     """Swap left/right rotations of ``joints`` (ids 1..21) in ``(*, 21, 3, 3)``, mirrored in x.
 
     Mirroring across the body's sagittal plane (x -> -x) maps ``R`` to ``M R M`` with
-    ``M = diag(-1, 1, 1)``; the mirrored rotation moves to the mirror joint.
+    ``M = diag(-1, 1, 1)``, i.e. ``R_ik`` times ``m_i m_k``; the mirrored rotation moves to the
+    mirror joint. One gather and one select (no per-joint writes: the view fusion calls this
+    inside the exported graph).
     """
-    M = torch.diag(torch.tensor([-1.0, 1.0, 1.0], dtype=body_pose.dtype, device=body_pose.device))
-    out = body_pose.clone()
-    for j in joints:
-        out[..., j - 1, :, :] = M @ body_pose[..., MIRROR[j] - 1, :, :] @ M
-    return out
+    if joints == _LEG_JOINTS:
+        perm, chosen = _LEG_MIRROR_PERM, _LEG_MASK
+    else:
+        perm = torch.as_tensor([MIRROR[j] - 1 if j in joints else j - 1 for j in range(1, 1 + NUM_BODY_JOINTS)])
+        chosen = torch.as_tensor([j in joints for j in range(1, 1 + NUM_BODY_JOINTS)])
+    dev = body_pose.device
+    mirrored = body_pose.index_select(-3, perm.to(dev)) * _MIRROR_SIGNS.to(body_pose.dtype).to(dev)
+    return torch.where(chosen.to(dev)[:, None, None], mirrored, body_pose)
 
 
 def depth_ambiguous_axes(global_orient: torch.Tensor, body_pose: torch.Tensor, joints: torch.Tensor,
