@@ -165,17 +165,22 @@ class SurfaceFit(nn.Module):
         # over the points is one GEMM with the points in its columns, the per-point 3 x 3
         # products run over contiguous point rows, and the shape solve's [B, S, 3n] rows are
         # contiguous as they come, with no transposed copy of a [B, S, n, 3] block.
-        self.register_buffer("pinv_t", t(pinv.T), persistent=False)                       # [N, 96]
-        self.register_buffer("weights_t", t(W.T), persistent=False)                       # [24, N]
-        self.register_buffer("shapedirs_t", t(sd.transpose(2, 1, 0).reshape(S, 3 * N)), persistent=False)  # [S, 3N]
+        # Only the 22 posed parts' linear parts of the transforms are read (the rotations).
+        pinv_lin = pinv.T.reshape(N, NUM_JOINTS, 4)[:, :POSED_PARTS, :3].reshape(N, -1)
+        self.register_buffer("pinv_t", t(pinv_lin), persistent=False)                     # [N, (22, 3)]
         self.register_buffer("pose_features", t(used, torch.long), persistent=False)
-        self.register_buffer("pose_cols", t(pose_cols.reshape(len(used), 3 * N)), persistent=False)        # [F, 3N]
         self.register_buffer("pose_cols_sel", t(pose_cols[:, :, sel].reshape(len(used), -1)), persistent=False)
+        # A round's rest offsets (shape and pose correctives) blended and carried through the
+        # pseudo-inverse, per joint, coefficient and rest coordinate: the next round's transforms
+        # are the surfaces' less the rotated sum of these (see forward), with no per-point pass.
+        phi = np.concatenate([sd, pose_cols.transpose(2, 1, 0)], axis=2)                # [N, 3, S + F]
+        self.register_buffer("refit_rows", t(np.einsum("ij,icq,im->qmcj", W, phi, pinv_lin)
+                                              .reshape(phi.shape[2], -1)), persistent=False)  # [S+F, (22*3, c, j)]
         self.register_buffer("rest_joints", t(rest_joints), persistent=False)             # [S+1, 24, 3]
         self.register_buffer("shape_sel", t(sel, torch.long), persistent=False)
         self.register_buffer("shape_weights_t", t(W[sel].T), persistent=False)            # [24, n]
         self.register_buffer("shape_template", t(vt[sel].T), persistent=False)            # [3, n]
-        self.register_buffer("shape_dirs_sel", t(sd[sel].transpose(1, 2, 0)[:, :, None]), persistent=False)  # [3, S, 1, n]
+        self._shape_sums(W[sel], sd[sel], t)
         self.register_buffer("bones", t(bones), persistent=False)                         # [S+1, 24, 3]
         self.register_buffer("chain_t", t(chain.T), persistent=False)                     # [24, 24]
         self.register_buffer("rest_joints_t", t(rest_joints.transpose(0, 2, 1)), persistent=False)  # [S+1, 3, 24]
@@ -189,16 +194,40 @@ class SurfaceFit(nn.Module):
         self.register_buffer("rotation_cov", t(0.25 * (np.trace(Q, axis1=1, axis2=2)[:, None, None] * np.eye(3) - Q)),
                              persistent=False)                                     # [22, 3, 3]
 
+    def _shape_sums(self, Ws: np.ndarray, sds: np.ndarray, t) -> None:
+        """Point sums of the shape solve's normal equations, for ``[n, 24]`` skinning weights and
+        ``[n, 3, S]`` shape directions at its points (see :meth:`_shape_solve`)."""
+        n, S = sds.shape[0], sds.shape[2]
+        reg = lambda name, a, dt=None: self.register_buffer(name, t(a, *([dt] if dt else [])), persistent=False)  # noqa: E731
+        # The design rows' means over the points, from the joint motion ([(s, r, j), (s, r)]) and
+        # from the rotations ([(r, c, j), (s, r)]): block-diagonal, so that each is one GEMM with
+        # 3S columns (with S columns, or as a matrix-vector product, a frame's result depends on
+        # its place in the batch, and a masked view must leave the others' bit-exact).
+        eye = np.eye(3)
+        reg("shape_mean_motion", np.einsum("st,rq,j->srjtq", np.eye(S), eye, Ws.mean(0)).reshape(S * 3 * NUM_JOINTS, S * 3))
+        reg("shape_mean_rot", np.einsum("ics,rq,ij->rcjsq", sds, eye, Ws).reshape(9 * NUM_JOINTS, S * 3) / n)
+        reg("shape_ww", Ws.T @ Ws)                                                            # [24, 24]
+        reg("shape_wwsd", np.einsum("ik,ij,ict->ckjt", Ws, Ws, sds).reshape(3 * NUM_JOINTS, NUM_JOINTS * S))
+        # The rotated directions' Gram matrix through the parts: sum_i D_i^T M_i^T M_i D_i is
+        # sum over joint pairs (j, k) sharing points of G_j^T G_k against sum_i w_ij w_ik D_i D_i^T,
+        # each unordered pair once (both orders in its sums).
+        j, k = np.nonzero(np.triu(Ws.T @ Ws) > 0)
+        wjk = Ws[:, j] * Ws[:, k]                                                             # [n, P]
+        dd = np.einsum("ip,ias,ibt->abpst", wjk, sds, sds)
+        dd = dd + (j != k)[:, None, None] * dd.transpose(1, 0, 2, 3, 4)
+        reg("shape_pairs", np.concatenate([j, k]), torch.long)                                          # [2P]
+        reg("shape_sdsd", dd.reshape(9 * len(j), S * S))                                     # [(a, b, pair), (s, t)]
+        reg("shape_sd_rows", sds.transpose(2, 1, 0).reshape(S, 3 * n))                       # [S, (c, i)]
+
     @property
     def num_points(self) -> int:
         return int(self.pinv_t.shape[0])
 
-    def _rotations(self, target: torch.Tensor) -> torch.Tensor:
-        """``[B, 3, N]`` points -> the 22 parts' rotations ``[B, 22, 3, 3]``: the linear parts of
-        the affine least-squares transforms (one product), projected on rotations."""
-        B = target.shape[0]
-        T = torch.mm(target.reshape(B * 3, -1), self.pinv_t).view(B, 3, NUM_JOINTS, 4)   # [b, r, j, k]
-        return nearest_rotation(T[:, :, :POSED_PARTS, :3].transpose(1, 2))
+    @staticmethod
+    def _rotations(T: torch.Tensor) -> torch.Tensor:
+        """``[B, 3, 22 * 3]`` the linear parts of the affine least-squares transforms (rows ``r``,
+        then part ``j`` and column ``k``) -> the 22 parts' rotations ``[B, 22, 3, 3]``."""
+        return nearest_rotation(T.view(T.shape[0], 3, POSED_PARTS, 3).transpose(1, 2))
 
     @staticmethod
     def _blend(per_joint: torch.Tensor, weights_t: torch.Tensor) -> torch.Tensor:
@@ -213,13 +242,59 @@ class SurfaceFit(nn.Module):
         out.addcmul_(M[:, :, 1], v[:, None, 1])
         return out.addcmul_(M[:, :, 2], v[:, None, 2])
 
-    def _correctives(self, local: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
-        """``[B, 22, 3, 3]`` relative rotations -> ``[B, 3, n]`` pose-corrective offsets (rest frame) at
-        the points of ``cols`` (``[F, 3n]``: all points or the shape subsample)."""
-        B = local.shape[0]
+    def _pose_features(self, local: torch.Tensor) -> torch.Tensor:
+        """``[B, 22, 3, 3]`` relative rotations -> ``[B, F]`` the used pose-corrective features."""
         eye = torch.eye(3, dtype=local.dtype, device=local.device)
-        feat = (local[:, 1:] - eye).reshape(B, -1)
-        return torch.mm(feat.index_select(1, self.pose_features), cols).view(B, 3, -1)
+        return (local[:, 1:] - eye).reshape(local.shape[0], -1).index_select(1, self.pose_features)
+
+    def _shape_solve(self, Xs: torch.Tensor, Gp: torch.Tensor, Ms: torch.Tensor, offsets: torch.Tensor,
+                     corr: torch.Tensor, num_points: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The shape and translation, least squares at the shape points with the rotations fixed.
+
+        Model at point ``i``: ``x_i = M_i (v_i + c_i + D_i beta) + m_i(beta) + transl`` with
+        ``M_i = sum_j w_ij G_j`` the blended rotation (``Ms [B, 3, 3, n]``; ``Gp [B, 3, 3, 24]``
+        the parts'), ``D_i [3, S]`` the shape directions, ``c_i`` the pose correctives (``corr
+        [B, 3, n]``) and ``m_i = sum_j w_ij (o_0j + O_j beta)`` the blended joint motion
+        (``offsets [B, S+1, 3, 24]``: template, then per coefficient). The centred design rows
+        ``a_s,i = sum_j w_ij o_sj + M_i D_i[:, s]`` are never formed (``[B, S, 3, n]``, the
+        fit's largest block): their Gram matrix and products with the residual expand into the
+        per-frame factors ``o``, ``G_j`` and ``M_i^T M_i`` contracted with point sums of the
+        weights and directions built once (``_shape_sums``), so each term is one small GEMM.
+
+        Args:
+            Xs: ``[B, 3, n]`` the surfaces at the shape points.
+            num_points: all points (the prior is per point of the full surface).
+
+        Returns:
+            ``betas [B, S]`` and ``transl [B, 3]``.
+        """
+        B, n = Xs.shape[0], Xs.shape[-1]
+        S = self.num_betas
+        o = offsets[:, 1:].reshape(B, S, 3 * NUM_JOINTS)                                  # [B, S, (r, j)]
+        G = Gp.view(B, 3, 3 * NUM_JOINTS)                                                 # [B, r, (c, j)]
+        res = Xs - self._transform(Ms, self.shape_template + corr) - self._blend(offsets[:, 0], self.shape_weights_t)
+        res_mean = res.mean(-1)                                                           # [B, 3]
+        res = res - res_mean[..., None]
+        # The design rows' means over the points ([B, S, 3]), for the translation and the centring.
+        a_mean = torch.addmm(torch.mm(Gp.view(B, -1), self.shape_mean_rot), o.view(B, -1), self.shape_mean_motion).view(B, S, 3)
+        # a y: the joint motion's rows against the weight-summed residual, the rotated directions'
+        # against M_i^T y_i.
+        rhs = torch.bmm(o, torch.mm(res.reshape(B * 3, n), self.shape_weights_t.T).view(B, -1, 1))[..., 0]
+        # (Directions times points, not the transpose: with 10 columns that GEMM's result for a frame
+        # depends on the frame's row in the batch, and a masked view must leave the others bit-exact.)
+        rhs = rhs + torch.mm(self.shape_sd_rows, (Ms * res[:, :, None]).sum(1).view(B, 3 * n).T).T
+        # a a^T: motion x motion (weights' Gram), motion x rotated directions (both orders), rotated
+        # directions x themselves (through M_i^T M_i), less the means' outer product.
+        oww = torch.mm(o.reshape(-1, NUM_JOINTS), self.shape_ww).view(B, S, -1)
+        cross = torch.bmm(o, torch.mm(G.reshape(B * 3, -1), self.shape_wwsd).view(B, -1, S))
+        Gjk = Gp.index_select(3, self.shape_pairs)                                        # [B, 3, 3, 2P]
+        P = Gjk.shape[-1] // 2
+        GtG = (Gjk[:, :, :, None, :P] * Gjk[:, :, None, :, P:]).sum(1).view(B, -1)        # [B, (a, b, pair)]
+        H = (torch.bmm(oww, o.transpose(1, 2)) + cross + cross.transpose(1, 2)
+             + torch.mm(GtG, self.shape_sdsd).view(B, S, S) - n * torch.bmm(a_mean, a_mean.transpose(1, 2)))
+        H = H + self.shape_prior * (n / num_points) * torch.eye(S, dtype=H.dtype, device=H.device)
+        betas = solve_spd(H, rhs)
+        return betas, res_mean - (betas[..., None] * a_mean).sum(1)
 
     def forward(self, points: torch.Tensor) -> SurfaceFitResult:
         """Fit ``(*, N, 3)`` surfaces (metres, any frame): the body in that frame, leading dims kept."""
@@ -229,12 +304,12 @@ class SurfaceFit(nn.Module):
         B, _, N = X.shape
         S = self.num_betas
         Xs = X.index_select(2, self.shape_sel)
-        target = X
+        T = torch.mm(X.view(B * 3, N), self.pinv_t).view(B, 3, -1)                        # [B, 3, 22 * 3]
         for r in range(self.rounds):
-            G = self._rotations(target)                                                   # [B, 22, 3, 3]
+            G = self._rotations(T)                                                        # [B, 22, 3, 3]
             local = local_from_part_rotations(G)
             G24 = with_hands(G)
-            Gp = G24.permute(0, 2, 3, 1)                                                  # [B, 3, 3, 24]
+            Gp = G24.permute(0, 2, 3, 1).contiguous()                                     # [B, 3, 3, 24]
             # Joints for the template and each shape direction, then each part's translation
             # rest->posed (A_j = [G_j | p_j - G_j J_j]), coordinates before joints ([B, S+1, 3, 24]):
             # the chain's sums are then one product, and the blend below another.
@@ -243,29 +318,19 @@ class SurfaceFit(nn.Module):
             posed[..., 0] = self.rest_joints_t[..., 0]
             posed[..., 1:] += self.rest_joints_t[..., :1] - rotated[..., :1]
             offsets = posed - torch.einsum("bjrc,sjc->bsrj", G24, self.rest_joints)
-            # The shape solve reads the blended rotations and correctives only at its points
-            # (products of their own: cheaper than gathering columns of the full ones).
+            # The shape solve reads the blended rotations and correctives only at its points.
             Ms = self._blend(Gp, self.shape_weights_t)                                    # [B, 3, 3, n]
-            corr_s = self._correctives(local, self.pose_cols_sel)
-            # The shape solve on every k-th point: x = M (v + S beta + corr) + moved + transl.
-            moved = self._blend(offsets, self.shape_weights_t)                            # [B, S+1, 3, n]
-            base = self._transform(Ms, self.shape_template + corr_s) + moved[:, 0]
-            # [B, S, 3, n]: the blended rotation times each shape direction, plus its joints' motion.
-            sd = self.shape_dirs_sel
-            basis = moved[:, 1:].addcmul(Ms[:, None, :, 0], sd[0])
-            basis.addcmul_(Ms[:, None, :, 1], sd[1]).addcmul_(Ms[:, None, :, 2], sd[2])
-            # The translation is the mean residual: centre over the points, then solve the shape.
-            res = Xs - base
-            res_mean, basis_mean = res.mean(-1), basis.mean(-1)                           # [B, 3], [B, S, 3]
-            n = Xs.shape[-1]
-            A = (basis - basis_mean[..., None]).view(B, S, 3 * n)
-            y = (res - res_mean[..., None]).view(B, 3 * n, 1)
-            H = A @ A.transpose(1, 2) + self.shape_prior * (n / N) * torch.eye(S, dtype=X.dtype, device=X.device)
-            betas = solve_spd(H, (A @ y)[..., 0])                                         # [B, S]
-            transl = res_mean - (betas[..., None] * basis_mean).sum(1)
+            feat = self._pose_features(local)
+            corr_s = torch.mm(feat, self.pose_cols_sel).view(B, 3, -1)
+            betas, transl = self._shape_solve(Xs, Gp, Ms, offsets, corr_s, N)
             if r < self.rounds - 1:
-                rest_offsets = torch.mm(betas, self.shapedirs_t).view(B, 3, N) + self._correctives(local, self.pose_cols)
-                target = X - self._transform(self._blend(Gp, self.weights_t), rest_offsets)
+                # Next round's target: the surfaces less the blended rotations of this round's
+                # rest offsets, x_i - M_i (D_i beta + P_i feat), taken straight to its transforms:
+                # sum_j G_j (sum_i w_ij [D_i | P_i] pinv_i) [beta; feat].
+                # (Transposed: [B, 3, 72] x [B, 72, 66] batched products differ with a frame's place
+                # in the batch, see _shape_solve.)
+                per_joint = torch.mm(torch.cat([betas, feat], dim=1), self.refit_rows).view(B, T.shape[-1], -1)
+                T = T - torch.bmm(per_joint, Gp.view(B, 3, -1).transpose(1, 2)).transpose(1, 2)
         # x = LBS(rotations, betas) + transl: the least-squares offset is the body model's translation.
         return SurfaceFitResult(G.reshape(*lead, POSED_PARTS, 3, 3), local[:, 1:].reshape(*lead, NUM_BODY_JOINTS, 3, 3),
                                 betas.reshape(*lead, S), transl.reshape(*lead, 3))
