@@ -168,7 +168,10 @@ class SurfaceFit(nn.Module):
         # Only the 22 posed parts' linear parts of the transforms are read (the rotations).
         pinv_lin = pinv.T.reshape(N, NUM_JOINTS, 4)[:, :POSED_PARTS, :3].reshape(N, -1)
         self.register_buffer("pinv_t", t(pinv_lin), persistent=False)                     # [N, (22, 3)]
-        self.register_buffer("pose_features", t(used, torch.long), persistent=False)
+        # The features' entries of the 22 relative rotations (the root's, 9 entries, has none), and
+        # the identity's values there (a feature is R - I).
+        self.register_buffer("pose_entries", t(used + 9, torch.long), persistent=False)
+        self.register_buffer("pose_identity", t(np.tile(np.eye(3).ravel(), NUM_BODY_JOINTS)[used]), persistent=False)
         self.register_buffer("pose_cols_sel", t(pose_cols[:, :, sel].reshape(len(used), -1)), persistent=False)
         # A round's rest offsets (shape and pose correctives) blended and carried through the
         # pseudo-inverse, per joint, coefficient and rest coordinate: the next round's transforms
@@ -179,8 +182,8 @@ class SurfaceFit(nn.Module):
         self.register_buffer("rest_joints", t(rest_joints), persistent=False)             # [S+1, 24, 3]
         self.register_buffer("shape_sel", t(sel, torch.long), persistent=False)
         self.register_buffer("shape_weights_t", t(W[sel].T), persistent=False)            # [24, n]
-        self.register_buffer("shape_template", t(vt[sel].T), persistent=False)            # [3, n]
-        self._shape_sums(W[sel], sd[sel], t)
+        self.register_buffer("shape_template", t(vt[sel].T.reshape(1, -1)), persistent=False)  # [1, (3, n)]
+        self._shape_sums(W[sel], sd[sel], shape_prior * len(sel) / N, t)    # the prior per point of the whole surface
         self.register_buffer("bones", t(bones), persistent=False)                         # [S+1, 24, 3]
         self.register_buffer("chain_t", t(chain.T), persistent=False)                     # [24, 24]
         self.register_buffer("rest_joints_t", t(rest_joints.transpose(0, 2, 1)), persistent=False)  # [S+1, 3, 24]
@@ -194,9 +197,10 @@ class SurfaceFit(nn.Module):
         self.register_buffer("rotation_cov", t(0.25 * (np.trace(Q, axis1=1, axis2=2)[:, None, None] * np.eye(3) - Q)),
                              persistent=False)                                     # [22, 3, 3]
 
-    def _shape_sums(self, Ws: np.ndarray, sds: np.ndarray, t) -> None:
+    def _shape_sums(self, Ws: np.ndarray, sds: np.ndarray, prior: float, t) -> None:
         """Point sums of the shape solve's normal equations, for ``[n, 24]`` skinning weights and
-        ``[n, 3, S]`` shape directions at its points (see :meth:`_shape_solve`)."""
+        ``[n, 3, S]`` shape directions at its points, and its Tikhonov weight ``prior`` (see
+        :meth:`_shape_solve`)."""
         n, S = sds.shape[0], sds.shape[2]
         reg = lambda name, a, dt=None: self.register_buffer(name, t(a, *([dt] if dt else [])), persistent=False)  # noqa: E731
         # The design rows' means over the points, from the joint motion ([(s, r, j), (s, r)]) and
@@ -206,6 +210,8 @@ class SurfaceFit(nn.Module):
         eye = np.eye(3)
         reg("shape_mean_motion", np.einsum("st,rq,j->srjtq", np.eye(S), eye, Ws.mean(0)).reshape(S * 3 * NUM_JOINTS, S * 3))
         reg("shape_mean_rot", np.einsum("ics,rq,ij->rcjsq", sds, eye, Ws).reshape(9 * NUM_JOINTS, S * 3) / n)
+        reg("shape_prior_eye", prior * np.eye(S))
+        reg("shape_weights", Ws)                                                              # [n, 24]
         reg("shape_ww", Ws.T @ Ws)                                                            # [24, 24]
         reg("shape_wwsd", np.einsum("ik,ij,ict->ckjt", Ws, Ws, sds).reshape(3 * NUM_JOINTS, NUM_JOINTS * S))
         # The rotated directions' Gram matrix through the parts: sum_i D_i^T M_i^T M_i D_i is
@@ -236,34 +242,33 @@ class SurfaceFit(nn.Module):
 
     @staticmethod
     def _transform(M: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-        """Per-point ``M [B, 3, 3, n] @ v [B or 1, 3, n]`` -> ``[B, 3, n]`` (three multiply-adds:
+        """Per-point ``M [B, 3, 3, n] @ v [B or 1, 3, n]`` -> ``[B, 3, n]`` (a product and a sum:
         a matmul here would be B x n tiny 3 x 3 products)."""
-        out = M[:, :, 0] * v[:, None, 0]
-        out.addcmul_(M[:, :, 1], v[:, None, 1])
-        return out.addcmul_(M[:, :, 2], v[:, None, 2])
+        return (M * v[:, None]).sum(2)
 
     def _pose_features(self, local: torch.Tensor) -> torch.Tensor:
         """``[B, 22, 3, 3]`` relative rotations -> ``[B, F]`` the used pose-corrective features."""
-        eye = torch.eye(3, dtype=local.dtype, device=local.device)
-        return (local[:, 1:] - eye).reshape(local.shape[0], -1).index_select(1, self.pose_features)
+        return local.reshape(local.shape[0], -1).index_select(1, self.pose_entries) - self.pose_identity
 
     def _shape_solve(self, Xs: torch.Tensor, Gp: torch.Tensor, Ms: torch.Tensor, offsets: torch.Tensor,
-                     corr: torch.Tensor, num_points: int) -> tuple[torch.Tensor, torch.Tensor]:
+                     rest: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The shape and translation, least squares at the shape points with the rotations fixed.
 
-        Model at point ``i``: ``x_i = M_i (v_i + c_i + D_i beta) + m_i(beta) + transl`` with
+        Model at point ``i``: ``x_i = M_i (r_i + D_i beta) + m_i(beta) + transl`` with
         ``M_i = sum_j w_ij G_j`` the blended rotation (``Ms [B, 3, 3, n]``; ``Gp [B, 3, 3, 24]``
-        the parts'), ``D_i [3, S]`` the shape directions, ``c_i`` the pose correctives (``corr
-        [B, 3, n]``) and ``m_i = sum_j w_ij (o_0j + O_j beta)`` the blended joint motion
-        (``offsets [B, S+1, 3, 24]``: template, then per coefficient). The centred design rows
-        ``a_s,i = sum_j w_ij o_sj + M_i D_i[:, s]`` are never formed (``[B, S, 3, n]``, the
-        fit's largest block): their Gram matrix and products with the residual expand into the
-        per-frame factors ``o``, ``G_j`` and ``M_i^T M_i`` contracted with point sums of the
-        weights and directions built once (``_shape_sums``), so each term is one small GEMM.
+        the parts'), ``r_i`` the template plus the pose correctives (``rest [B, 3, n]``, rest
+        frame), ``D_i [3, S]`` the shape directions and ``m_i = sum_j w_ij (o_0j + O_j beta)``
+        the blended joint motion (``offsets [B, S+1, 3, 24]``: template, then per coefficient).
+        The design rows ``a_s,i = sum_j w_ij o_sj + M_i D_i[:, s]`` are never formed (``[B, S, 3,
+        n]``, what the fit's time went to): their Gram matrix and products with the residual
+        expand into the per-frame factors ``o_sj``, ``G_j`` (``G_j^T G_k`` for the joint pairs
+        that share points) and ``M_i`` contracted with point sums of the weights and directions
+        built once (:meth:`_shape_sums`), each term one small GEMM. Centring on the means over
+        the points (the translation) is the means' outer product taken off; the residual is
+        centred before its products (it holds the body's distance from the origin, metres).
 
         Args:
             Xs: ``[B, 3, n]`` the surfaces at the shape points.
-            num_points: all points (the prior is per point of the full surface).
 
         Returns:
             ``betas [B, S]`` and ``transl [B, 3]``.
@@ -271,28 +276,28 @@ class SurfaceFit(nn.Module):
         B, n = Xs.shape[0], Xs.shape[-1]
         S = self.num_betas
         o = offsets[:, 1:].reshape(B, S, 3 * NUM_JOINTS)                                  # [B, S, (r, j)]
-        G = Gp.view(B, 3, 3 * NUM_JOINTS)                                                 # [B, r, (c, j)]
-        res = Xs - self._transform(Ms, self.shape_template + corr) - self._blend(offsets[:, 0], self.shape_weights_t)
+        res = Xs - self._transform(Ms, rest) - self._blend(offsets[:, 0], self.shape_weights_t)
         res_mean = res.mean(-1)                                                           # [B, 3]
         res = res - res_mean[..., None]
         # The design rows' means over the points ([B, S, 3]), for the translation and the centring.
         a_mean = torch.addmm(torch.mm(Gp.view(B, -1), self.shape_mean_rot), o.view(B, -1), self.shape_mean_motion).view(B, S, 3)
         # a y: the joint motion's rows against the weight-summed residual, the rotated directions'
-        # against M_i^T y_i.
-        rhs = torch.bmm(o, torch.mm(res.reshape(B * 3, n), self.shape_weights_t.T).view(B, -1, 1))[..., 0]
-        # (Directions times points, not the transpose: with 10 columns that GEMM's result for a frame
-        # depends on the frame's row in the batch, and a masked view must leave the others bit-exact.)
+        # against M_i^T y_i. (Directions times points, not the transpose: with 10 columns that
+        # GEMM's result for a frame depends on its row in the batch, and a masked view must leave
+        # the others' bit-exact.)
+        rhs = torch.bmm(o, torch.mm(res.view(B * 3, n), self.shape_weights).view(B, -1, 1))[..., 0]
         rhs = rhs + torch.mm(self.shape_sd_rows, (Ms * res[:, :, None]).sum(1).view(B, 3 * n).T).T
-        # a a^T: motion x motion (weights' Gram), motion x rotated directions (both orders), rotated
-        # directions x themselves (through M_i^T M_i), less the means' outer product.
-        oww = torch.mm(o.reshape(-1, NUM_JOINTS), self.shape_ww).view(B, S, -1)
-        cross = torch.bmm(o, torch.mm(G.reshape(B * 3, -1), self.shape_wwsd).view(B, -1, S))
+        # a a^T = Z + Z^T: motion x motion (the weights' Gram matrix, half in each), motion x rotated
+        # directions; plus the rotated directions x themselves (through the parts' G_j^T G_k),
+        # less the means' outer product, plus the prior.
+        K = torch.mm(Gp.view(B * 3, -1), self.shape_wwsd).view(B, -1, S)               # [B, (r, j), S]
+        oww = torch.mm(offsets.view(-1, NUM_JOINTS), self.shape_ww).view(B, S + 1, -1)[:, 1:]   # (the template's row too: no copy of o)
+        Z = torch.bmm(o, K.add(oww.transpose(1, 2), alpha=0.5))
         Gjk = Gp.index_select(3, self.shape_pairs)                                        # [B, 3, 3, 2P]
         P = Gjk.shape[-1] // 2
-        GtG = (Gjk[:, :, :, None, :P] * Gjk[:, :, None, :, P:]).sum(1).view(B, -1)        # [B, (a, b, pair)]
-        H = (torch.bmm(oww, o.transpose(1, 2)) + cross + cross.transpose(1, 2)
-             + torch.mm(GtG, self.shape_sdsd).view(B, S, S) - n * torch.bmm(a_mean, a_mean.transpose(1, 2)))
-        H = H + self.shape_prior * (n / num_points) * torch.eye(S, dtype=H.dtype, device=H.device)
+        GtG = (Gjk[..., None, :P] * Gjk[..., None, :, P:]).sum(1).view(B, -1)             # [B, (a, b, pair)]
+        H = torch.baddbmm(torch.addmm(self.shape_prior_eye.view(1, -1), GtG, self.shape_sdsd).view(B, S, S) + Z
+                          + Z.transpose(1, 2), a_mean, a_mean.transpose(1, 2), alpha=-n)
         betas = solve_spd(H, rhs)
         return betas, res_mean - (betas[..., None] * a_mean).sum(1)
 
@@ -321,8 +326,8 @@ class SurfaceFit(nn.Module):
             # The shape solve reads the blended rotations and correctives only at its points.
             Ms = self._blend(Gp, self.shape_weights_t)                                    # [B, 3, 3, n]
             feat = self._pose_features(local)
-            corr_s = torch.mm(feat, self.pose_cols_sel).view(B, 3, -1)
-            betas, transl = self._shape_solve(Xs, Gp, Ms, offsets, corr_s, N)
+            rest_s = torch.addmm(self.shape_template, feat, self.pose_cols_sel).view(B, 3, -1)   # template + correctives
+            betas, transl = self._shape_solve(Xs, Gp, Ms, offsets, rest_s)
             if r < self.rounds - 1:
                 # Next round's target: the surfaces less the blended rotations of this round's
                 # rest offsets, x_i - M_i (D_i beta + P_i feat), taken straight to its transforms:
