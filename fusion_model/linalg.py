@@ -18,23 +18,23 @@ def exporting() -> bool:
     return torch.compiler.is_exporting() or torch.jit.is_tracing()
 
 
-# Cofactor (i, j) of a 3 x 3 matrix, flattened row-major: M[a] M[b] - M[c] M[d].
+# Cofactor (i, j) of a 3 x 3 matrix, flattened row-major: M[a] M[b] - M[c] M[d] (the 9 quadruples in a row).
 _COF = torch.tensor([[4, 8, 5, 7], [5, 6, 3, 8], [3, 7, 4, 6],
                      [7, 2, 8, 1], [8, 0, 6, 2], [6, 1, 7, 0],
-                     [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]])
+                     [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]]).flatten()
 
 
 def cofactors_3x3(M: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``(*, 3, 3)`` -> (the cofactor matrix ``(*, 3, 3)``, the determinant ``(*)``): ``M^-T = C / det``.
 
-    Two gathers of the nine entries and one multiply-subtract (fewer ops than three cross
-    products, which matters at batch 1 and in an exported graph).
+    One gather of the nine entries and one multiply-subtract (fewer ops than three cross
+    products, which matters at batch 1 and in an exported graph); ``index_select``, not
+    advanced indexing, on the matrices as rows (along the last of more dims it is as slow).
     """
-    m = M.flatten(-2)
-    idx = _COF.to(M.device)
-    pairs = m[..., idx.flatten()].unflatten(-1, (9, 4))
+    m = M.reshape(-1, 9)
+    pairs = m.index_select(1, _COF.to(M.device)).view(-1, 9, 4)
     cof = pairs[..., 0] * pairs[..., 1] - pairs[..., 2] * pairs[..., 3]
-    return cof.unflatten(-1, (3, 3)), (m[..., :3] * cof[..., :3]).sum(-1)
+    return cof.view(M.shape), (m[:, :3] * cof[:, :3]).sum(-1).view(M.shape[:-2])
 
 
 def inv_3x3(M: torch.Tensor) -> torch.Tensor:
