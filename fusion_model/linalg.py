@@ -18,6 +18,12 @@ def exporting() -> bool:
     return torch.compiler.is_exporting() or torch.jit.is_tracing()
 
 
+def constant_on(t: torch.Tensor, device: torch.device) -> torch.Tensor:
+    """A module-level constant tensor on ``device``: itself where it already is (``Tensor.to``
+    is a dispatched op even then, and a frame's time is its op count)."""
+    return t if t.device == device else t.to(device)
+
+
 # Cofactor (i, j) of a 3 x 3 matrix, flattened row-major: M[a] M[b] - M[c] M[d] (the 9 quadruples in a row).
 _COF = torch.tensor([[4, 8, 5, 7], [5, 6, 3, 8], [3, 7, 4, 6],
                      [7, 2, 8, 1], [8, 0, 6, 2], [6, 1, 7, 0],
@@ -32,7 +38,7 @@ def cofactors_3x3(M: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     advanced indexing, on the matrices as rows (along the last of more dims it is as slow).
     """
     m = M.reshape(-1, 9)
-    pairs = m.index_select(1, _COF.to(M.device)).view(-1, 9, 4)
+    pairs = m.index_select(1, constant_on(_COF, M.device)).view(-1, 9, 4)
     cof = pairs[..., 0] * pairs[..., 1] - pairs[..., 2] * pairs[..., 3]
     return cof.view(M.shape), (m[:, :3] * cof[:, :3]).sum(-1).view(M.shape[:-2])
 
@@ -68,4 +74,4 @@ def solve_spd(H: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.linalg.solve(H, b[..., None])[..., 0]
 
 
-__all__ = ["exporting", "cofactors_3x3", "inv_3x3", "solve_3x3", "solve_spd"]
+__all__ = ["exporting", "constant_on", "cofactors_3x3", "inv_3x3", "solve_3x3", "solve_spd"]

@@ -18,7 +18,7 @@ from __future__ import annotations
 import roma
 import torch
 
-from fusion_model.linalg import cofactors_3x3, exporting
+from fusion_model.linalg import cofactors_3x3, constant_on, exporting
 
 __all__ = [
     "matrix_to_rot6d", "rot6d_to_matrix", "axis_angle_to_matrix", "matrix_to_axis_angle",
@@ -126,7 +126,7 @@ def rotation_exp(rotvec: torch.Tensor) -> torch.Tensor:
     instead of roma's 58, which at one frame per call is what the view fusion's time is."""
     angle = rotvec.norm(dim=-1, keepdim=True)[..., None]                          # (*, 1, 1)
     hat = torch.cat([torch.zeros_like(rotvec[..., :1]), rotvec, -rotvec], dim=-1)
-    K = hat.index_select(-1, _HAT.to(rotvec.device)).unflatten(-1, (3, 3))
+    K = hat.index_select(-1, constant_on(_HAT, rotvec.device)).unflatten(-1, (3, 3))
     small = angle < 1e-4
     a2 = angle.clamp_min(1e-4).pow(2)
     sinc = torch.where(small, 1.0 - a2 / 6.0, torch.sin(angle) / angle.clamp_min(1e-4))

@@ -159,7 +159,8 @@ class SurfaceFit(nn.Module):
         bone_parent = [0] + list(PARENTS[1:])       # the root's "bone" (J_0) is not rotated
 
         t = lambda a, dt=dtype: torch.as_tensor(np.ascontiguousarray(a), dtype=dt)  # noqa: E731
-        sel = np.arange(0, N, max(1, int(shape_stride)))
+        self.shape_stride = max(1, int(shape_stride))
+        sel = np.arange(0, N, self.shape_stride)
         pose_cols = pose_rows[used].reshape(len(used), N, 3).transpose(0, 2, 1)           # [F, 3, N]
         # Per-point quantities are laid out batch first, points last ([B, 3, N]): every product
         # over the points is one GEMM with the points in its columns, the per-point 3 x 3
@@ -180,7 +181,6 @@ class SurfaceFit(nn.Module):
         self.register_buffer("refit_rows", t(np.einsum("ij,icq,im->qmcj", W, phi, pinv_lin)
                                               .reshape(phi.shape[2], -1)), persistent=False)  # [S+F, (22*3, c, j)]
         self.register_buffer("rest_joints", t(rest_joints), persistent=False)             # [S+1, 24, 3]
-        self.register_buffer("shape_sel", t(sel, torch.long), persistent=False)
         self.register_buffer("shape_weights_t", t(W[sel].T), persistent=False)            # [24, n]
         self.register_buffer("shape_template", t(vt[sel].T.reshape(1, -1)), persistent=False)  # [1, (3, n)]
         self._shape_sums(W[sel], sd[sel], shape_prior * len(sel) / N, t)    # the prior per point of the whole surface
@@ -293,8 +293,9 @@ class SurfaceFit(nn.Module):
         K = torch.mm(Gp.view(B * 3, -1), self.shape_wwsd).view(B, -1, S)               # [B, (r, j), S]
         oww = torch.mm(offsets.view(-1, NUM_JOINTS), self.shape_ww).view(B, S + 1, -1)[:, 1:]   # (the template's row too: no copy of o)
         Z = torch.bmm(o, K.add(oww.transpose(1, 2), alpha=0.5))
-        Gjk = Gp.index_select(3, self.shape_pairs)                                        # [B, 3, 3, 2P]
-        P = Gjk.shape[-1] // 2
+        P = self.shape_pairs.shape[0] // 2
+        # (On rows: along the last of four dims the same gather is about 10x slower.)
+        Gjk = Gp.view(B * 9, -1).index_select(1, self.shape_pairs).view(B, 3, 3, 2 * P)  # [B, 3, 3, 2P]
         GtG = (Gjk[..., None, :P] * Gjk[..., None, :, P:]).sum(1).view(B, -1)             # [B, (a, b, pair)]
         H = torch.baddbmm(torch.addmm(self.shape_prior_eye.view(1, -1), GtG, self.shape_sdsd).view(B, S, S) + Z
                           + Z.transpose(1, 2), a_mean, a_mean.transpose(1, 2), alpha=-n)
@@ -308,7 +309,7 @@ class SurfaceFit(nn.Module):
         X = points.reshape(-1, *points.shape[-2:]).to(self.pinv_t.dtype).transpose(1, 2).contiguous()  # [B, 3, N]
         B, _, N = X.shape
         S = self.num_betas
-        Xs = X.index_select(2, self.shape_sel)
+        Xs = X[:, :, ::self.shape_stride]                                                 # [B, 3, n], a view
         T = torch.mm(X.view(B * 3, N), self.pinv_t).view(B, 3, -1)                        # [B, 3, 22 * 3]
         for r in range(self.rounds):
             G = self._rotations(T)                                                        # [B, 22, 3, 3]

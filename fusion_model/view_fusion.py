@@ -36,7 +36,7 @@ import numpy as np
 import roma
 import torch
 
-from fusion_model.linalg import inv_3x3, solve_3x3
+from fusion_model.linalg import constant_on, inv_3x3, solve_3x3
 from fusion_model.rotations import nearest_rotation, rotation_exp
 from fusion_model.skeleton import NUM_BODY_JOINTS, PARENTS
 from fusion_model.surface_fit import local_from_part_rotations, part_rotations_from_local
@@ -93,7 +93,7 @@ def resolve_swaps(part_rotations: torch.Tensor, mask: torch.Tensor, ratio: float
     local = local_from_part_rotations(part_rotations)
     body = local[:, :, 1:]
     mirrored = mirror_pose(body)
-    legs = _LEG_BODY.to(body.device)
+    legs = constant_on(_LEG_BODY, body.device)
     views = torch.arange(mask.shape[1], device=mask.device)
     pair = mask[:, :, None] & mask[:, None, :] & (views[:, None] != views[None, :])
 
@@ -146,7 +146,7 @@ def fuse_fits(fits, mask: torch.Tensor, joints: JointsFn, errors: ErrorModel = D
     if fit_cov is not None and errors.surface_m > 0:
         # A parent's right perturbation is its joint's left one, in the parent's frame.
         fit_cov = fit_cov.to(dt) * errors.surface_m ** 2
-        fit_parent, fit_child = fit_cov.index_select(0, _PARENT_PART.to(dev)), fit_cov[1:]
+        fit_parent, fit_child = fit_cov.index_select(0, constant_on(_PARENT_PART, dev)), fit_cov[1:]
     else:
         fit_cov = None
     for _ in range(rounds):

@@ -98,7 +98,8 @@ def model():
 @pytest.fixture(scope="module")
 def reference(model):
     sf = model.surface_fit
-    return ReferenceFit(model.body_arrays, model.indices.numpy(), sf.shape_sel.numpy(), sf.shape_prior, sf.rounds,
+    sel = np.arange(0, sf.num_points, sf.shape_stride)
+    return ReferenceFit(model.body_arrays, model.indices.numpy(), sel, sf.shape_prior, sf.rounds,
                         sf.rotation_cov)
 
 
