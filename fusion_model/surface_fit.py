@@ -233,7 +233,9 @@ class SurfaceFit(nn.Module):
     def _rotations(T: torch.Tensor) -> torch.Tensor:
         """``[B, 3, 22 * 3]`` the linear parts of the affine least-squares transforms (rows ``r``,
         then part ``j`` and column ``k``) -> the 22 parts' rotations ``[B, 22, 3, 3]``."""
-        return nearest_rotation(T.view(T.shape[0], 3, POSED_PARTS, 3).transpose(1, 2))
+        # Contiguous first: elementwise ops keep their input's strides, so a transposed view would
+        # make every reshape of the polar iteration a copy (1.6x its time batched).
+        return nearest_rotation(T.view(T.shape[0], 3, POSED_PARTS, 3).transpose(1, 2).contiguous())
 
     @staticmethod
     def _blend(per_joint: torch.Tensor, weights_t: torch.Tensor) -> torch.Tensor:
