@@ -107,8 +107,8 @@ class SurfaceFit(nn.Module):
         shape_prior: Tikhonov weight on the shape coefficients in the second solve.
         rounds: fit rounds (2: the second with the first's shape and pose correctives).
         shape_stride: the shape solve reads every this many points (the rotations read all): 11
-            coefficients do not need a thousand points, and that solve's ``[S, N, 3]`` products
-            were most of the fit's memory traffic.
+            coefficients do not need a thousand points, and its per-point products (the
+            blended rotations and the residual at the shape points) scale with them.
 
     Attributes:
         rotation_cov: ``[22, 3, 3]`` rad^2 per m^2: the covariance of each fitted part rotation's
@@ -163,10 +163,9 @@ class SurfaceFit(nn.Module):
         sel = np.arange(0, N, self.shape_stride)
         pose_cols = pose_rows[used].reshape(len(used), N, 3).transpose(0, 2, 1)           # [F, 3, N]
         # Per-point quantities are laid out batch first, points last ([B, 3, N]): every product
-        # over the points is one GEMM with the points in its columns, the per-point 3 x 3
-        # products run over contiguous point rows, and the shape solve's [B, S, 3n] rows are
-        # contiguous as they come, with no transposed copy of a [B, S, n, 3] block.
-        # Only the 22 posed parts' linear parts of the transforms are read (the rotations).
+        # over the points is one GEMM with the points in its columns, and the per-point 3 x 3
+        # products run over contiguous point rows. Only the 22 posed parts' linear parts of the
+        # transforms are read (the rotations).
         pinv_lin = pinv.T.reshape(N, NUM_JOINTS, 4)[:, :POSED_PARTS, :3].reshape(N, -1)
         self.register_buffer("pinv_t", t(pinv_lin), persistent=False)                     # [N, (22, 3)]
         # The features' entries of the 22 relative rotations (the root's, 9 entries, has none), and
