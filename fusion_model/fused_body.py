@@ -42,6 +42,13 @@ class FusedBody:
         out = {k: getattr(self, k) for k in ("global_orient", "body_pose", "betas", "transl", "view_weights", "joints", "vertices")}
         return {k: v.detach().cpu().float().numpy() for k, v in out.items() if v is not None}
 
+    @staticmethod
+    def cat(parts: list[FusedBody]) -> FusedBody:
+        """Consecutive batches of the same views -> one batch (``vertices`` kept where all have them)."""
+        fields = parts[0].__dict__.keys()
+        return FusedBody(**{k: (None if any(getattr(p, k) is None for p in parts)
+                                else torch.cat([getattr(p, k) for p in parts])) for k in fields})
+
     def __getitem__(self, index: int | slice) -> FusedBody:
         """Frames ``index`` (keeps the batch dimension for slices)."""
         if isinstance(index, int):

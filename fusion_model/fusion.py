@@ -18,10 +18,17 @@ from fusion_model.body import STANDIN, BodyArrays, BodyModel, body_fingerprint, 
 from fusion_model.canonical import Canonical, Frame, canonicalize, yaw_rotation
 from fusion_model.fit_network import FitFusionNet, ViewFits
 from fusion_model.fused_body import FusedBody
+from fusion_model.linalg import exporting
 from fusion_model.network import FusionNet, NetworkOutput
 from fusion_model.root import camera_centres, intersect_rays
 from fusion_model.surface_fit import SurfaceFit, local_from_part_rotations
 from fusion_model.synth.posing import subsample_regressor
+
+
+FUSE_CHUNK = 256
+"""Frames per pass when fusing a larger batch: the frames are independent, and passes whose
+intermediates stay in cache ran 1.1-1.35x the frames/s of one 4,096-frame pass on this project's
+2-core machine (2 threads; 128 and 512 were slower than 256)."""
 
 
 def finite_views(points: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
@@ -159,6 +166,17 @@ class FusionModel(nn.Module):
         cam_t = cam_t.to(pts.dtype).expand(B, V, 3)
         mask = torch.ones(B, V, dtype=torch.bool, device=pts.device) if mask is None else mask.bool()
         check_shape(mask, [B, V], "mask")
+        if B > FUSE_CHUNK and not exporting():
+            c = FUSE_CHUNK
+            return FusedBody.cat([self._fuse_frames(pts[i:i + c], cam_R[i:i + c], cam_t[i:i + c], mask[i:i + c],
+                                                    in_camera=in_camera, refine=refine, return_vertices=return_vertices)
+                                  for i in range(0, B, c)])
+        return self._fuse_frames(pts, cam_R, cam_t, mask, in_camera=in_camera, refine=refine,
+                                 return_vertices=return_vertices)
+
+    def _fuse_frames(self, pts: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor, mask: torch.Tensor, *,
+                     in_camera: bool, refine: bool, return_vertices: bool) -> FusedBody:
+        """:meth:`_fuse` on one pass: subsampled ``pts [B, V, N, 3]``, cameras and mask batched."""
         if self.surface_fit is not None:
             return self._fuse_fit(pts, cam_R, cam_t, mask, in_camera=in_camera, refine=refine,
                                   return_vertices=return_vertices)

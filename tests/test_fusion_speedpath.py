@@ -120,3 +120,19 @@ def test_fast_fit_matches_the_per_point_reference(model, reference, views, monke
     assert float((fast.betas - ref.betas).abs().max()) < 1e-3
     assert float((fast.transl - ref.transl).abs().max()) < 1e-5
     assert float((fused.joints - fused_ref.joints).norm(dim=-1).max()) < 1e-5
+
+
+def test_a_large_batch_fused_in_passes_is_the_batch_fused_at_once(model, monkeypatch):
+    import fusion_model.fusion as fusion
+
+    frames = fusion.FUSE_CHUNK + 37                # one full pass and a partial one
+    b = benchmark_batch(model, views=2, frames=frames, seed=70)
+    mask = torch.ones(frames, 2, dtype=torch.bool)
+    mask[::3, 1] = False
+    with torch.inference_mode():
+        passes = model.fuse_world(b.points, b.R, b.t, mask, return_vertices=True)
+        monkeypatch.setattr(fusion, "FUSE_CHUNK", frames)
+        whole = model.fuse_world(b.points, b.R, b.t, mask, return_vertices=True)
+    for name in ("joints", "vertices", "betas", "transl", "view_weights", "global_orient", "body_pose"):
+        assert getattr(passes, name).shape == getattr(whole, name).shape, name
+        assert float((getattr(passes, name) - getattr(whole, name)).abs().max()) < 1e-6, name
