@@ -104,7 +104,7 @@ def reference(model):
 
 
 @pytest.mark.parametrize("views", [2, 3])
-def test_fast_fit_matches_the_per_point_reference(model, reference, views, monkeypatch):
+def test_fast_fit_matches_the_per_point_reference(model, reference, views):
     b = benchmark_batch(model, views=views, frames=256, seed=60 + views)
     mask = torch.ones(256, views, dtype=torch.bool)
     mask[::5, 0] = False                       # one view missing in every fifth frame
@@ -114,8 +114,13 @@ def test_fast_fit_matches_the_per_point_reference(model, reference, views, monke
     with torch.inference_mode():
         fast, ref = model.surface_fit(pts), reference(pts)
         fused = model.fuse_world(b.points, b.R, b.t, mask)
-        monkeypatch.setattr(model, "surface_fit", reference)
-        fused_ref = model.fuse_world(b.points, b.R, b.t, mask)
+        # Swapped by hand, not with monkeypatch: pytest 9.2's undo deletes an attribute it did not
+        # find in the instance's __dict__, which is where nn.Module keeps no submodule.
+        fast_fit, model.surface_fit = model.surface_fit, reference
+        try:
+            fused_ref = model.fuse_world(b.points, b.R, b.t, mask)
+        finally:
+            model.surface_fit = fast_fit
     assert float((fast.part_rotations - ref.part_rotations).abs().max()) < 2e-4
     assert float((fast.betas - ref.betas).abs().max()) < 1e-3
     assert float((fast.transl - ref.transl).abs().max()) < 1e-5
