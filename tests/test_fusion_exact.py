@@ -102,7 +102,7 @@ def test_a_much_worse_view_among_three_gets_the_least_weight(model):
     # The same bodies and cameras, one view's errors x 3. With two views nothing tells which one
     # is wrong but the cameras' geometry (mvfuse eval's weight/error correlation measures that);
     # with three, the two that agree outvote it. 256 frames: at 64 the share of frames moved by
-    # +-0.1 between two trainings of the same configuration.
+    # +-0.1 between two trainings with the same settings.
     three = SynthGenerator(model.body_arrays, model.indices.numpy(), SynthConfig(errors=replace(DEFAULT_ERRORS, miss_prob=0)),
                            seed=8).batch(256, num_views=3)
     worse = SynthGenerator(model.body_arrays, model.indices.numpy(),
