@@ -191,7 +191,7 @@ class SurfaceFit(nn.Module):
         # is X P_j (P_j [N, 3] of the pseudo-inverse), so i.i.d. noise of variance s^2 per coordinate
         # gives M = R^T dA rows of covariance s^2 Q_j, Q_j = P_j^T P_j, and the rotation's
         # right perturbation vee(skew(M)) the covariance s^2 (tr(Q_j) I - Q_j) / 4.
-        P = pinv.T.reshape(N, NUM_JOINTS, 4)[:, :POSED_PARTS, :3]
+        P = pinv_lin.reshape(N, POSED_PARTS, 3)
         Q = np.einsum("njk,njl->jkl", P, P)
         self.register_buffer("rotation_cov", t(0.25 * (np.trace(Q, axis1=1, axis2=2)[:, None, None] * np.eye(3) - Q)),
                              persistent=False)                                     # [22, 3, 3]

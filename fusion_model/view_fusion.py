@@ -14,8 +14,9 @@ with ``a_v`` the view's depth-ambiguous axis, ``s_v`` its difficulty (distal, se
 joints and back views are worse) and ``C_fit`` the closed-form fit's own error on the error
 model's surface noise (the same for every view; from the fit's pseudo-inverse,
 :attr:`~fusion_model.surface_fit.SurfaceFit.rotation_cov`: 5-9 deg for the feet, neck, collars,
-head and wrists, which few points determine, so there the views weigh nearly alike), and for the global orientation ``Cov_v = b_v^2 R_v^T diag(
-sigma_x^2, sigma_y^2, sigma_z^2) R_v`` in the camera's axes. The covariance is the package's
+head and wrists, which few points determine, so there the views weigh nearly alike), and for
+the global orientation ``Cov_v = b_v^2 R_v^T diag(sigma_x^2, sigma_y^2, sigma_z^2) R_v`` in the
+camera's axes. The covariance is the package's
 monocular error model (:mod:`fusion_model.synth.errors`, tuned to SAM 3D Body's published error
 levels) evaluated on the current estimate, through the same functions that model uses
 (:func:`~fusion_model.synth.errors.depth_ambiguous_axes`,
@@ -142,7 +143,7 @@ def fuse_fits(fits, mask: torch.Tensor, joints: JointsFn, errors: ErrorModel = D
     rot_var = torch.tensor(np.deg2rad(errors.rot_deg), dtype=dt, device=dev) ** 2
     # Cameras relative to the body (the error model needs only differences).
     cam_rel = -fits.offsets
-    fit_cov = getattr(fits, "rotation_cov", None)
+    fit_cov = fits.rotation_cov
     if fit_cov is not None and errors.surface_m > 0:
         # A parent's right perturbation is its joint's left one, in the parent's frame.
         fit_cov = fit_cov.to(dt) * errors.surface_m ** 2
@@ -164,8 +165,8 @@ def fuse_fits(fits, mask: torch.Tensor, joints: JointsFn, errors: ErrorModel = D
             local_j = bp[:, None]                                                       # [B, 1, 21, 3, 3]
             fit_j = fit_parent + local_j @ fit_child @ local_j.transpose(-1, -2)
             info = inv_3x3(scale[..., None, None].pow(2) * (iso * eye + depth * aa) + fit_j)
-        # The orientation's inverse in closed form, ``R^T diag(1 / var) R``.
         bp = _info_weighted_step(bp_v, bp, info * mask[:, :, None, None, None])
+        # The orientation's inverse in closed form, ``R^T diag(1 / var) R``.
         info_g = (fits.cam_R.transpose(-1, -2) / (rot_var * boost[..., None].pow(2))[..., None, :]) @ fits.cam_R
         go = _info_weighted_step(go_v, go, info_g * mask[:, :, None, None])
     # One view: its own fit exactly (the steps above leave it within float rounding).

@@ -27,6 +27,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from fusion_model.linalg import constant_on
 from fusion_model.rotations import axis_angle_to_matrix
 from fusion_model.skeleton import MIRROR, NUM_BODY_JOINTS, PARENTS
 from fusion_model.surface_fit import part_rotations_from_local
@@ -48,8 +49,17 @@ _CHILD = tuple(12 if j == 9 else next((c for c, p in enumerate(PARENTS) if p == 
 _JOINT_SCALE_T = torch.from_numpy(_JOINT_SCALE)
 _CHILD_IDX = torch.as_tensor([max(c, 0) for c in _CHILD])
 _LEAF = torch.as_tensor([c < 0 for c in _CHILD])
-_LEG_MIRROR_PERM = torch.as_tensor([MIRROR[j] - 1 if j in _LEG_JOINTS else j - 1 for j in range(1, 1 + NUM_BODY_JOINTS)])
-_LEG_MASK = torch.as_tensor([j in _LEG_JOINTS for j in range(1, 1 + NUM_BODY_JOINTS)])
+
+
+def _mirror_index(joints: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+    """For body joints ``joints`` (ids 1..21): where each of the 21 rotations comes from when
+    mirrored (its mirror joint, or itself), and which of them are mirrored."""
+    body = range(1, 1 + NUM_BODY_JOINTS)
+    return (torch.as_tensor([MIRROR[j] - 1 if j in joints else j - 1 for j in body]),
+            torch.as_tensor([j in joints for j in body]))
+
+
+_LEG_MIRROR_PERM, _LEG_MASK = _mirror_index(_LEG_JOINTS)
 _MIRROR_SIGNS = torch.tensor([[1.0, -1.0, -1.0], [-1.0, 1.0, 1.0], [-1.0, 1.0, 1.0]])   # m_i m_k, m = (-1, 1, 1)
 
 
@@ -118,14 +128,10 @@ def mirror_pose(body_pose: torch.Tensor, joints: tuple[int, ...] = _LEG_JOINTS) 
     mirror joint. One gather and one select (no per-joint writes: the view fusion calls this
     inside the exported graph).
     """
-    if joints == _LEG_JOINTS:
-        perm, chosen = _LEG_MIRROR_PERM, _LEG_MASK
-    else:
-        perm = torch.as_tensor([MIRROR[j] - 1 if j in joints else j - 1 for j in range(1, 1 + NUM_BODY_JOINTS)])
-        chosen = torch.as_tensor([j in joints for j in range(1, 1 + NUM_BODY_JOINTS)])
+    perm, chosen = (_LEG_MIRROR_PERM, _LEG_MASK) if joints == _LEG_JOINTS else _mirror_index(joints)
     dev = body_pose.device
-    mirrored = body_pose.index_select(-3, perm.to(dev)) * _MIRROR_SIGNS.to(body_pose.dtype).to(dev)
-    return torch.where(chosen.to(dev)[:, None, None], mirrored, body_pose)
+    mirrored = body_pose.index_select(-3, constant_on(perm, dev)) * constant_on(_MIRROR_SIGNS, dev)   # float64 stays
+    return torch.where(constant_on(chosen, dev)[:, None, None], mirrored, body_pose)
 
 
 def depth_ambiguous_axes(global_orient: torch.Tensor, body_pose: torch.Tensor, joints: torch.Tensor,
@@ -146,7 +152,7 @@ def depth_ambiguous_axes(global_orient: torch.Tensor, body_pose: torch.Tensor, j
     """
     world_rot = part_rotations_from_local(global_orient, body_pose)     # joint -> world, by id
     parent_rot = world_rot[:, list(PARENTS[1:1 + NUM_BODY_JOINTS])]      # [B, 21, 3, 3]
-    child, leaf = _CHILD_IDX.to(joints.device), _LEAF.to(joints.device)
+    child, leaf = constant_on(_CHILD_IDX, joints.device), constant_on(_LEAF, joints.device)
     bone = joints[:, child] - joints[:, 1:1 + NUM_BODY_JOINTS]           # [B, 21, 3]
     ray = joints[:, None, 1:1 + NUM_BODY_JOINTS] - cam_centres[:, :, None]   # [B, C, 21, 3]
     axis = torch.nn.functional.normalize(torch.linalg.cross(bone[:, None].expand_as(ray), ray), dim=-1)
