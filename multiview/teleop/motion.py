@@ -121,7 +121,10 @@ class StepFractions:
         return min(self.root, self.turn, self.pose) < 1.0
 
 
-def _root_frame(p: PersonState) -> tuple[np.ndarray, np.ndarray]:
+_RootFrame = tuple[np.ndarray, np.ndarray]
+
+
+def _root_frame(p: PersonState) -> _RootFrame:
     """``(root [3] m world, joints relative to the root in the root's frame [24, 3] m)``."""
     root = np.asarray(p.root_position, float)
     rot = Rotation.from_quat(np.asarray(p.root_quat_wxyz, float), scalar_first=True)
@@ -133,16 +136,17 @@ def _fraction(distance: float, bound: float) -> float:
     return bound / distance if bound > 0 and distance > bound * (1.0 + 1e-9) else 1.0
 
 
-def blend_parts(prev: PersonState, new: PersonState, f: StepFractions) -> PersonState:
+def blend_parts(prev: PersonState, new: PersonState, f: StepFractions,
+                frames: tuple[_RootFrame, _RootFrame] | None = None) -> PersonState:
     """The body with its root position, root orientation and pose each its own fraction of the
     way from ``prev`` to ``new`` (flags from ``new``, ``blending`` set where ``f`` limits).
 
     The pose moves in the root's frame, so a bounded root carries the limbs along rigidly and
     a bounded pose leaves the root where its own fraction puts it. ``transl`` follows the root
     (``root_position - transl`` depends on the shape alone, which moves with the pose).
+    ``frames``: ``(_root_frame(prev), _root_frame(new))`` when the caller has them already.
     """
-    root0, local0 = _root_frame(prev)
-    root1, local1 = _root_frame(new)
+    (root0, local0), (root1, local1) = frames or (_root_frame(prev), _root_frame(new))
     lerp = lambda x, y, a: (1.0 - a) * np.asarray(x, float) + a * np.asarray(y, float)  # noqa: E731
     root = lerp(root0, root1, f.root)
     quat = slerp_wxyz(np.asarray(prev.root_quat_wxyz, float), np.asarray(new.root_quat_wxyz, float), f.turn)
@@ -168,11 +172,12 @@ class StepLimiter:
         self._last: dict[int, PersonState] = {}
         self.trips: Counter[str] = Counter()  # person-ticks each bound limited: "root", "turn", "pose"
 
-    def fractions(self, prev: PersonState, new: PersonState) -> StepFractions:
-        """How far from ``prev`` toward ``new`` each part may go this tick."""
+    def fractions(self, prev: PersonState, new: PersonState,
+                  frames: tuple[_RootFrame, _RootFrame] | None = None) -> StepFractions:
+        """How far from ``prev`` toward ``new`` each part may go this tick (``frames`` as in
+        :func:`blend_parts`)."""
         lim = self.limit
-        root0, local0 = _root_frame(prev)
-        root1, local1 = _root_frame(new)
+        (root0, local0), (root1, local1) = frames or (_root_frame(prev), _root_frame(new))
         turn = root_turn_rad(np.asarray(prev.root_quat_wxyz, float), np.asarray(new.root_quat_wxyz, float))
         return StepFractions(root=_fraction(float(np.linalg.norm(root1 - root0)), lim.max_step_m),
                              turn=_fraction(turn, lim.max_turn_rad),
@@ -184,8 +189,13 @@ class StepLimiter:
         out = []
         for p in people:
             prev = self._last.get(p.person_id)
-            f = StepFractions() if prev is None else self.fractions(prev, p)
+            if prev is None:
+                out.append(p)
+                continue
+            # Each root frame once per tick: the bound and, when it trips, the blend both need them.
+            frames = (_root_frame(prev), _root_frame(p))
+            f = self.fractions(prev, p, frames)
             self.trips.update(k for k in ("root", "turn", "pose") if getattr(f, k) < 1.0)
-            out.append(blend_parts(prev, p, f) if f.limited else p)
+            out.append(blend_parts(prev, p, f, frames) if f.limited else p)
         self._last = {p.person_id: p for p in out}
         return tuple(out)
