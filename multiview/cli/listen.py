@@ -61,12 +61,15 @@ def listen(endpoint: str, count: int | None = None, timeout_s: float = 10.0, pro
     check = SonicStreamCheck(SONIC_PROTOCOLS.get(protocol))
     told: set[str] = set()
 
-    def problem(kind: str, detail: str, key: str | None = None) -> None:
-        check.report(kind, detail)
+    def tell(kind: str, detail: str, key: str | None = None) -> None:
         key = key or kind
         if on_problem is not None and key not in told:
             told.add(key)
             on_problem(kind, detail)
+
+    def problem(kind: str, detail: str, key: str | None = None) -> None:
+        check.report(kind, detail)
+        tell(kind, detail, key)
 
     end = "count"
     with StreamSubscriber(endpoint, protocol, log_bad=False) as sub:
@@ -115,10 +118,8 @@ def listen(endpoint: str, count: int | None = None, timeout_s: float = 10.0, pro
             else:
                 if got.has_nan():
                     nan += 1
-                for kind, detail in check.add(got.sonic_version, got.sonic):
-                    if on_problem is not None and kind not in told:
-                        told.add(kind)
-                        on_problem(kind, detail)
+                for kind, detail in check.add(got.sonic_version, got.sonic):  # counted by the check itself
+                    tell(kind, detail)
             if on_message is not None:
                 on_message(got)
     if end == "stopped" and count is not None:
