@@ -48,7 +48,7 @@ import numpy as np
 
 from multiview.cli import add_subcommand
 from multiview.cli.teleop import add_step_limit_arguments
-from multiview.teleop.motion import StepLimit
+from multiview.teleop.motion import StepLimit, step_limit_or_none
 
 TARGET_ADDED_P99_MS = 10.0
 TARGET_ERROR_RATIO = 1.2
@@ -289,9 +289,9 @@ def _main(args: argparse.Namespace) -> int:
     if args.frames < 30 or args.rate <= 0 or not 0 < args.horizon <= 1:
         raise ValueError(f"need --frames >= 30, --rate > 0, 0 < --horizon <= 1, got {args.frames}, {args.rate}, "
                          f"{args.horizon}")
-    limit = StepLimit(args.max_step, math.radians(args.max_turn), args.max_joint_step)
     report = run(args.capture, args.model, args.body, args.frames, args.rate, args.delays, args.horizon, args.seed,
-                 args.velocity_frames, args.fusion_ms, limit if limit.bounded else None)
+                 args.velocity_frames, args.fusion_ms,
+                 step_limit_or_none(args.max_step, args.max_turn, args.max_joint_step))
     print(json.dumps(report) if args.json else _table(report))
     return 0
 

@@ -64,11 +64,9 @@ def build_teleop(config: TeleopConfig,
     Raises:
         ValueError: a part of the configuration that cannot work, naming the option and value.
     """
-    import math
-
     from calib import load_rig
     from multiview.teleop.fuse import PipelineEngine
-    from multiview.teleop.motion import StepLimit
+    from multiview.teleop.motion import step_limit_or_none
     from multiview.teleop.publisher import PoseBuffer, StreamPublisher, default_endpoint
     from multiview.teleop.runtime import TeleopRuntime
 
@@ -92,8 +90,7 @@ def build_teleop(config: TeleopConfig,
     engine = PipelineEngine.load(config.fusion, src.topology)
 
     p = config.publish
-    step_limit = StepLimit(p.max_step_m, math.radians(p.max_turn_deg), p.max_joint_step_m)
-    step_limit = step_limit if step_limit.bounded else None
+    step_limit = step_limit_or_none(p.max_step_m, p.max_turn_deg, p.max_joint_step_m)
     pub = StreamPublisher(PoseBuffer(config.runtime.stale_after_s, config.runtime.hold_s),
                           p.endpoint or default_endpoint(p.protocol), rate_hz=p.rate_hz, lag_s=p.lag_s,
                           protocol=p.protocol, camera_names=tuple(names), person=p.person,

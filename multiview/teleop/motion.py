@@ -107,6 +107,13 @@ class StepLimit:
         return bool(self.max_step_m or self.max_turn_rad or self.max_joint_step_m)
 
 
+def step_limit_or_none(max_step_m: float, max_turn_deg: float, max_joint_step_m: float) -> StepLimit | None:
+    """The :class:`StepLimit` of the options' units (metres, degrees, metres: ``--max-step``,
+    ``--max-turn``, ``--max-joint-step``); ``None`` (unbounded) when all three are 0."""
+    limit = StepLimit(max_step_m, math.radians(max_turn_deg), max_joint_step_m)
+    return limit if limit.bounded else None
+
+
 @dataclass(frozen=True)
 class StepFractions:
     """The share of the way from the last published body to the new estimate one tick may go,
