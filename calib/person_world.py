@@ -19,23 +19,11 @@ from collections.abc import Sequence
 import numpy as np
 
 from calib.camera import CalibrationError
-from calib.extrinsics import rotation_angle_deg
 
 
-def _rot_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking unit vector ``a`` to unit vector ``b``."""
-    v = np.cross(a, b)
-    c = float(a @ b)
-    if np.linalg.norm(v) < 1e-12:
-        return np.eye(3) if c > 0 else -np.eye(3) + 2 * np.outer(_perp(a), _perp(a))
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + vx + vx @ vx / (1 + c)
-
-
-def _perp(a: np.ndarray) -> np.ndarray:
-    e = np.eye(3)[int(np.argmin(np.abs(a)))]
-    p = np.cross(a, e)
-    return p / np.linalg.norm(p)
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle between unit vectors ``a`` and ``b``, degrees."""
+    return float(np.degrees(np.arccos(np.clip(a @ b, -1.0, 1.0))))
 
 
 def _across_from_pelvis(P3: np.ndarray, ok3: np.ndarray, n: np.ndarray, along: np.ndarray, pelvis: int,
@@ -120,7 +108,7 @@ def world_up(P3: np.ndarray, ok3: np.ndarray, *, floor_keypoints: Sequence[int],
 
     Returns:
         ``(up (3,), source)``: unit vector in ``P3``'s frame; source ``"floor plane"``, ``"floor
-        along the walk, torso across it"`` or ``"body axis"``.
+        along the walk, pelvis over the feet across it"`` or ``"body axis"``.
     """
     n_rows = len(P3)
     torso = [P3[pi, neck_keypoint] - P3[pi, pelvis_keypoint] for pi in range(n_rows)
@@ -138,7 +126,7 @@ def world_up(P3: np.ndarray, ok3: np.ndarray, *, floor_keypoints: Sequence[int],
         c = low.mean(0)
         _, S, Vt = np.linalg.svd(low - c, full_matrices=False)
         n = Vt[2] * np.sign(Vt[2] @ body_up)
-        if S[0] / np.sqrt(len(low)) >= min_floor_spread_m and rotation_angle_deg(_rot_between(n, body_up)) < 20:
+        if S[0] / np.sqrt(len(low)) >= min_floor_spread_m and _angle_deg(n, body_up) < 20:
             n = _floor_plane(low, allsole if use_both_feet else None, body_up)
             up, up_source = n, "floor plane"
             # A walk along a line pins the floor's tilt along it only: across it the feet's lateral
