@@ -50,7 +50,7 @@ from multiview.bridge import TopologyBridge
 from multiview.capture import Capture, CaptureError, cameras_not_in_rig, read_capture
 from multiview.capture.layout import packed_path
 from multiview.pipeline import FrameArrays, FusedRows, FusionPipeline
-from multiview.problem_log import ProblemLog, frame_ranges
+from multiview.problem_log import MAX_PLACES, ProblemLog, frame_ranges
 from multiview.result import Result
 from multiview.smoothing import DEFAULT_MAX_GAP, DEFAULT_WINDOW_S, smooth_result
 from multiview.sync import FrameMatch, estimate_offsets, match_frames
@@ -447,7 +447,7 @@ class Reconstruction:
             if bad.any():
                 ids = self.capture.tracks[n].frame_ids[rows[bad.any(axis=1)]]
                 log.add(f"camera '{n}': detections with NaN/inf points (dropped)", int(bad.sum()),
-                        [f"{self._camera_file(n)} frame {f}" for f in ids[:3]])
+                        [f"{self._camera_file(n)} frame {f}" for f in ids[:MAX_PLACES]])
                 v &= ~bad
                 p[bad] = 0.0
             pts.append(p)
