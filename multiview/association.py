@@ -275,18 +275,20 @@ def resolve_fragments(ids: np.ndarray, frames: np.ndarray, roots: np.ndarray, ra
     """
     ids = np.asarray(ids, dtype=np.int64)
     frames = np.asarray(frames, dtype=np.int64)
+    roots = np.asarray(roots, np.float64)
+    ray_origins = np.asarray(ray_origins, np.float64)
     uniq, counts = np.unique(ids, return_counts=True)
     long_tracks = {}
     for t in uniq[counts >= min_frames]:
         sel = ids == t
         order = np.argsort(frames[sel], kind="stable")
-        long_tracks[int(t)] = (frames[sel][order], np.asarray(roots, np.float64)[sel][order])
+        long_tracks[int(t)] = (frames[sel][order], roots[sel][order])
     out = ids.copy()
     merged: dict[int, int] = {}
     dropped: list[int] = []
     for f in uniq[counts < min_frames]:
         sel = ids == f
-        ff, pos, org = frames[sel], np.asarray(roots, np.float64)[sel], np.asarray(ray_origins, np.float64)[sel]
+        ff, pos, org = frames[sel], roots[sel], ray_origins[sel]
         best: tuple[float, int] | None = None
         for t, (tf, tp) in long_tracks.items():
             if np.isin(ff, tf).any():
