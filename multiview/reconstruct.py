@@ -425,6 +425,11 @@ class Reconstruction:
         cs = self.config.chunk_frames
         return min((i + 1) * cs, self.match.num_frames) - i * cs
 
+    def plan(self) -> tuple[list[int], int, int]:
+        """``(chunks still to fuse, chunks reused from an earlier run, frames still to fuse)``."""
+        todo = self.pending()
+        return todo, self.num_chunks - len(todo), sum(self.chunk_frames(i) for i in todo)
+
     def write_chunk(self, i: int, arrays: dict[str, np.ndarray]) -> Path:
         """Write chunk ``i``'s arrays (from :meth:`compute_chunk`) atomically; returns the path."""
         path = self.chunk_path(i)
@@ -464,9 +469,7 @@ class Reconstruction:
         ``workers > 1`` fuses chunks in that many local processes, each with
         ``cores / workers`` torch threads.
         """
-        todo = self.pending()
-        reused = self.num_chunks - len(todo)
-        frames = sum(self.chunk_frames(i) for i in todo)
+        todo, reused, frames = self.plan()
         bar = tqdm(total=self.match.num_frames, initial=self.match.num_frames - frames, unit="frame",
                    desc="reconstruct", disable=not progress, leave=False)
         t0 = time.perf_counter()

@@ -185,9 +185,8 @@ def _run(ray: Any, jobs: list[_Job], threads: int, progress: bool, keep_work: bo
             job.summary = failure(job.capture, job.out, exc)
             return
         rec = job.rec
-        job.todo = set(rec.pending())
-        job.reused = rec.num_chunks - len(job.todo)
-        job.frames = sum(rec.chunk_frames(i) for i in job.todo)
+        todo, job.reused, job.frames = rec.plan()
+        job.todo = set(todo)
         job.started = time.perf_counter()
         bar.total += rec.match.num_frames
         bar.update(rec.match.num_frames - job.frames)
