@@ -820,16 +820,16 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
     est_height = float(np.nanpercentile(frame_heights, height_percentile)) if frame_heights.size else float("nan")
     height_source = "head top"
     one_person = max(np.bincount([p[0] for p in persons])) == 1
-    ratios = [d.standing_height_m[t, s] / chain_length(d.points_cam[t, s], d.keypoint_valid[t, s])
-              for t, members in persons for ci, s in members
-              if (d := detections[group[ci]]).standing_height_m is not None] if max(CHAIN_KEYPOINTS) < Kp else []
-    if one_person and ratios:
+    height_ratios = [d.standing_height_m[t, s] / chain_length(d.points_cam[t, s], d.keypoint_valid[t, s])
+                     for t, members in persons for ci, s in members
+                     if (d := detections[group[ci]]).standing_height_m is not None] if max(CHAIN_KEYPOINTS) < Kp else []
+    if one_person and height_ratios:
         views = np.full((len(persons), len(group), Kp, 3), np.nan)  # the monocular bodies, world orientation
         for pi, (t, members) in enumerate(persons):
             for ci, s in members:
                 d = detections[group[ci]]
                 views[pi, ci] = np.where(d.keypoint_valid[t, s, :, None], d.points_cam[t, s] @ poses[ci][0], np.nan)
-        from_bones = standing_height_from_bones(P3, ok3, views, np.array(ratios))
+        from_bones = standing_height_from_bones(P3, ok3, views, np.array(height_ratios))
         if np.isfinite(from_bones) and from_bones > 0:
             est_height, height_source = from_bones, "bone lengths"
     scale_source = "depth"
