@@ -6,6 +6,7 @@ calibration (``mvfuse teleop --rig auto``, a capture built in memory from the fi
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
@@ -14,6 +15,8 @@ import numpy as np
 if TYPE_CHECKING:
     from calib import Camera, Rig
     from calib.person import PersonDetections
+    from fusion_model.body import BodyArrays
+    from fusion_model.surface_fit import SurfaceFit
     from multiview.capture import Capture
     from multiview.sync import FrameMatch
 
@@ -74,6 +77,25 @@ def image_size_of(cap: Capture, name: str, given: Mapping[str, str | ImageSize],
                      f"{name}=WIDTHxHEIGHT or --intrinsics RIG")
 
 
+@functools.lru_cache(maxsize=1)
+def _standin_arrays() -> BodyArrays:
+    from fusion_model.body import load_body_arrays
+
+    return load_body_arrays("standin")
+
+
+@functools.lru_cache(maxsize=1)
+def _standin_fit() -> SurfaceFit:
+    """The stand-in's closed-form surface fit, built once per process: :func:`standing_heights` runs
+    once per camera and the build takes seconds (5.6 s on a loaded 2-core machine); the fit is stateless."""
+    import torch
+
+    from fusion_model.surface_fit import SurfaceFit
+
+    arrays = _standin_arrays()
+    return SurfaceFit(arrays, np.arange(arrays.v_template.shape[0]), dtype=torch.float64)
+
+
 def standing_heights(vertices: np.ndarray, valid: np.ndarray) -> np.ndarray | None:
     """Each prediction's own standing height (sole to top of head at rest, metres) from its surface.
 
@@ -91,17 +113,14 @@ def standing_heights(vertices: np.ndarray, valid: np.ndarray) -> np.ndarray | No
     """
     import torch
 
-    from fusion_model.body import load_body_arrays
-    from fusion_model.surface_fit import SurfaceFit
-
-    arrays = load_body_arrays("standin")
+    arrays = _standin_arrays()
     V = arrays.v_template.shape[0]
     if vertices.shape[2] != V:
         return None
     out = np.full(valid.shape, np.nan)
     ti, pi = np.nonzero(valid)
     if ti.size:
-        fit = SurfaceFit(arrays, np.arange(V), dtype=torch.float64)
+        fit = _standin_fit()
         with torch.no_grad():
             betas = np.concatenate([fit(torch.as_tensor(np.asarray(vertices[ti[a:a + 256], pi[a:a + 256]], np.float64)))
                                     .betas.numpy() for a in range(0, ti.size, 256)])
