@@ -50,7 +50,7 @@ from multiview.bridge import TopologyBridge
 from multiview.capture import Capture, CaptureError, cameras_not_in_rig, read_capture
 from multiview.capture.layout import packed_path
 from multiview.pipeline import FrameArrays, FusedRows, FusionPipeline
-from multiview.problem_log import ProblemLog, frame_ranges
+from multiview.problem_log import MAX_PLACES, ProblemLog, frame_ranges
 from multiview.result import Result
 from multiview.smoothing import DEFAULT_MAX_GAP, DEFAULT_WINDOW_S, smooth_result
 from multiview.sync import FrameMatch, estimate_offsets, match_frames
@@ -425,6 +425,11 @@ class Reconstruction:
         cs = self.config.chunk_frames
         return min((i + 1) * cs, self.match.num_frames) - i * cs
 
+    def plan(self) -> tuple[list[int], int, int]:
+        """``(chunks still to fuse, chunks reused from an earlier run, frames still to fuse)``."""
+        todo = self.pending()
+        return todo, self.num_chunks - len(todo), sum(self.chunk_frames(i) for i in todo)
+
     def write_chunk(self, i: int, arrays: dict[str, np.ndarray]) -> Path:
         """Write chunk ``i``'s arrays (from :meth:`compute_chunk`) atomically; returns the path."""
         path = self.chunk_path(i)
@@ -447,7 +452,7 @@ class Reconstruction:
             if bad.any():
                 ids = self.capture.tracks[n].frame_ids[rows[bad.any(axis=1)]]
                 log.add(f"camera '{n}': detections with NaN/inf points (dropped)", int(bad.sum()),
-                        [f"{self._camera_file(n)} frame {f}" for f in ids[:3]])
+                        [f"{self._camera_file(n)} frame {f}" for f in ids[:MAX_PLACES]])
                 v &= ~bad
                 p[bad] = 0.0
             pts.append(p)
@@ -464,9 +469,7 @@ class Reconstruction:
         ``workers > 1`` fuses chunks in that many local processes, each with
         ``cores / workers`` torch threads.
         """
-        todo = self.pending()
-        reused = self.num_chunks - len(todo)
-        frames = sum(self.chunk_frames(i) for i in todo)
+        todo, reused, frames = self.plan()
         bar = tqdm(total=self.match.num_frames, initial=self.match.num_frames - frames, unit="frame",
                    desc="reconstruct", disable=not progress, leave=False)
         t0 = time.perf_counter()
