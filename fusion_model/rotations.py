@@ -24,7 +24,7 @@ __all__ = [
     "matrix_to_rot6d", "rot6d_to_matrix", "axis_angle_to_matrix", "matrix_to_axis_angle",
     "quat_wxyz_to_matrix", "matrix_to_quat_wxyz", "axis_angle_to_quat_wxyz",
     "quat_wxyz_to_axis_angle", "quat_wxyz_to_xyzw", "quat_xyzw_to_wxyz", "geodesic_angle",
-    "nearest_rotation", "rotation_exp",
+    "nearest_rotation", "rotation_exp", "rotation_log",
 ]
 
 
@@ -87,6 +87,12 @@ def _svd_nearest_rotation(M: torch.Tensor) -> torch.Tensor:
     return U @ Vh
 
 
+_SVD_MATRICES = 256
+"""Up to this many matrices per call :func:`nearest_rotation` takes the SVD eagerly, above it the
+iteration (torch 2.13 on this project's 2-core machine, near-rotation inputs, one thread: 0.17
+against 0.57 ms for 22 matrices, 0.61 against 0.72 for 176; 30 against 13 ms for 11,264)."""
+
+
 def nearest_rotation(M: torch.Tensor, iterations: int = 5) -> torch.Tensor:
     """``(*, 3, 3)`` matrices -> the nearest rotations (Frobenius norm; ``roma.special_procrustes``).
 
@@ -94,12 +100,21 @@ def nearest_rotation(M: torch.Tensor, iterations: int = 5) -> torch.Tensor:
     2008), ``X <- (g X + (g X)^-T) / 2``, ``g = det(X)^(-1/3)``, the inverse transpose in closed
     form (cofactors over the determinant, which also gives ``g``): 5 steps reach float precision
     up to a condition number of about 100 (measured; the unscaled iteration needed 6 for 10, and
-    a noisy view's worst part fits reach 6), in about 100 elementwise ops instead of a batched
-    SVD (5x slower for 256 x 22 matrices, and absent from ONNX). Matrices that are not near a
-    rotation (``det <= 0``: a reflection, a degenerate or zero matrix; or not converged) take the
-    SVD with the sign fix instead; in an export they take the Gram-Schmidt rotation of their
+    a noisy view's worst part fits reach 6), in about 100 elementwise ops, against a batched SVD
+    that is a few ops but slower per matrix, and absent from ONNX. So eagerly a few matrices
+    (up to :data:`_SVD_MATRICES`: one frame's fits) take the SVD with the sign fix, and so do
+    matrices that are not near a rotation (``det <= 0``: a reflection, a degenerate or zero
+    matrix; or not converged); in an export the latter take the Gram-Schmidt rotation of their
     first two columns, a rotation but not the nearest one.
     """
+    if not exporting() and M.numel() <= 9 * _SVD_MATRICES:      # (a size test would fix an export's batch)
+        return _svd_nearest_rotation(M)
+    return _polar_newton(M, iterations)
+
+
+def _polar_newton(M: torch.Tensor, iterations: int = 5) -> torch.Tensor:
+    """:func:`nearest_rotation` by the iteration (its doc), the SVD or Gram-Schmidt where that
+    does not apply."""
     X = M
     for i in range(iterations):
         cof, det = cofactors_3x3(X)
@@ -110,7 +125,8 @@ def nearest_rotation(M: torch.Tensor, iterations: int = 5) -> torch.Tensor:
     eye = torch.eye(3, dtype=M.dtype, device=M.device)
     ok = ok & ((X.transpose(-1, -2) @ X - eye).abs().amax((-1, -2)) < 1e-4)
     if exporting():
-        return torch.where(ok[..., None, None], X, roma.special_gramschmidt(M[..., :2]))
+        # Nudged toward the identity's columns so that a zero or rank-one matrix gets one too.
+        return torch.where(ok[..., None, None], X, roma.special_gramschmidt(M[..., :2] + 1e-6 * eye[:, :2]))
     if not bool(ok.all()):
         X = torch.where(ok[..., None, None], X, _svd_nearest_rotation(M))
     return X
@@ -133,6 +149,47 @@ def rotation_exp(rotvec: torch.Tensor) -> torch.Tensor:
     cosc = torch.where(small, 0.5 - a2 / 24.0, (1.0 - torch.cos(angle)) / a2)
     eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device)
     return eye + sinc * K + cosc * (K @ K)
+
+
+# vee(R - R^T) from the row-major entries: (R21 - R12, R02 - R20, R10 - R01).
+_VEE_PLUS, _VEE_MINUS = torch.tensor([7, 2, 3]), torch.tensor([5, 6, 1])
+_DIAG, _AXES = torch.tensor([0, 4, 8]), torch.arange(3)
+
+
+def rotation_log(R: torch.Tensor) -> torch.Tensor:
+    """``(*, 3, 3)`` rotations -> ``(*, 3)`` rotation vectors, angle in [0, pi]: the inverse of
+    :func:`rotation_exp`, equal to :func:`matrix_to_axis_angle` to float rounding, in about 40
+    tensor ops instead of roma's 110 (through a quaternion), which at one frame per call is
+    the view fusion's time.
+
+    The angle is ``atan2(|w|, (tr R - 1) / 2)`` with ``w = vee(R - R^T) / 2 = sin(a) axis``
+    (accurate at every angle, unlike ``acos``); the vector is ``a / sin(a) w``. Past 90 deg the
+    axis comes from the symmetric part instead, ``(R + R^T) / 2 - cos(a) I = (1 - cos a) axis
+    axis^T`` (its largest diagonal entry's column, signed like ``w``): near 180 deg ``w``
+    vanishes and its direction is rounding.
+    """
+    if exporting():
+        # Traced into the whole fusion graph by the TorchScript ONNX exporter, this form came out
+        # with the example's batch size fixed (ONNX Runtime then rejects other batches); roma's
+        # conversion exports with a dynamic batch (tests/test_onnx_graph.py).
+        return roma.rotmat_to_rotvec(R)
+    dev = R.device
+    m = R.flatten(-2)
+    w = 0.5 * (m.index_select(-1, constant_on(_VEE_PLUS, dev)) - m.index_select(-1, constant_on(_VEE_MINUS, dev)))
+    diag = m.index_select(-1, constant_on(_DIAG, dev))
+    cos = 0.5 * (diag.sum(-1, keepdim=True) - 1.0)
+    sin = w.norm(dim=-1, keepdim=True)
+    angle = torch.atan2(sin, cos)
+    small = sin < 1e-4
+    # a / sin(a), its series below the threshold (there cos > 0: a < 1e-4 rad).
+    scale = torch.where(small, 1.0 + sin.pow(2) / 6.0, angle / sin.clamp_min(1e-4))
+    # Past 90 deg: the column of B = (R + R^T) / 2 - cos I with the largest diagonal entry.
+    eye = torch.eye(3, dtype=R.dtype, device=dev)
+    B = 0.5 * (R + R.transpose(-1, -2)) - cos[..., None] * eye
+    largest = (diag - cos).argmax(-1, keepdim=True) == constant_on(_AXES, dev)    # (*, 3), one True
+    col = (B * largest[..., None, :]).sum(-1)                                      # (*, 3), |col| > 0
+    axis = col * torch.where((col * w).sum(-1, keepdim=True) < 0, -angle, angle) / col.norm(dim=-1, keepdim=True)
+    return torch.where(cos < 0, axis, scale * w)
 
 
 def geodesic_angle(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:

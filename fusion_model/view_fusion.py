@@ -34,11 +34,10 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-import roma
 import torch
 
 from fusion_model.linalg import constant_on, inv_3x3, solve_3x3
-from fusion_model.rotations import nearest_rotation, rotation_exp
+from fusion_model.rotations import nearest_rotation, rotation_exp, rotation_log
 from fusion_model.skeleton import NUM_BODY_JOINTS, PARENTS
 from fusion_model.surface_fit import local_from_part_rotations, part_rotations_from_local
 from fusion_model.synth.errors import (_LEG_MASK, DEFAULT_ERRORS, ErrorModel, depth_ambiguous_axes, mirror_pose,
@@ -58,14 +57,14 @@ def _masked_mean_rotation(R: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return nearest_rotation(R.masked_fill(~m, 0.0).sum(1))
 
 
-def _info_weighted_step(R_views: torch.Tensor, R_ref: torch.Tensor, info: torch.Tensor) -> torch.Tensor:
+def _info_weighted_step(R_views: torch.Tensor, R_ref: torch.Tensor, info: torch.Tensor,
+                        mask: torch.Tensor) -> torch.Tensor:
     """One weighted least-squares step on the left residuals ``log(R_v R_ref^T)``: the updated
-    reference. ``R_views [B, V, *, 3, 3]``, ``R_ref [B, *, 3, 3]``, ``info [B, V, *, 3, 3]`` (zero
-    for masked views)."""
-    eps = roma.rotmat_to_rotvec(R_views @ R_ref[:, None].transpose(-1, -2))
-    eps = torch.nan_to_num(eps) * (info.abs().sum((-1, -2)) > 0)[..., None]     # masked views: anything
-    num = (info @ eps[..., None]).sum(1)[..., 0]
-    step = solve_3x3(info.sum(1), num)
+    reference. ``R_views [B, V, P, 3, 3]``, ``R_ref [B, P, 3, 3]``, ``info [B, V, P, 3, 3]`` (zero
+    for masked views), ``mask [B, V]``."""
+    eps = rotation_log(R_views @ R_ref[:, None].transpose(-1, -2))
+    eps = eps.masked_fill(~mask[:, :, None, None], 0.0)                         # masked views: anything
+    step = solve_3x3(info.sum(1), (info @ eps[..., None]).sum(1)[..., 0])
     return rotation_exp(step) @ R_ref
 
 
@@ -130,13 +129,11 @@ def fuse_fits(fits, mask: torch.Tensor, joints: JointsFn, errors: ErrorModel = D
     """
     mask = mask.bool()
     local = local_from_part_rotations(fits.part_rotations)                   # [B, V, 22, 3, 3]
-    go_v, bp_v = local[:, :, 0], local[:, :, 1:]
     m = mask[..., None].to(fits.betas.dtype)
     betas = (fits.betas.masked_fill(~mask[..., None], 0.0)).sum(1) / m.sum(1)
     single = mask.sum(1) == 1
-    mean = _masked_mean_rotation(local, mask)                                  # all 22 in one call
-    go, bp = mean[:, 0], mean[:, 1:]
-    dt, dev = go.dtype, go.device
+    fused = _masked_mean_rotation(local, mask)                                 # all 22 in one call
+    dt, dev = fused.dtype, fused.device
     eye = torch.eye(3, dtype=dt, device=dev)
     iso = (np.deg2rad(errors.pose_deg) / np.sqrt(3)) ** 2
     depth = np.deg2rad(errors.depth_pose_deg) ** 2
@@ -150,7 +147,9 @@ def fuse_fits(fits, mask: torch.Tensor, joints: JointsFn, errors: ErrorModel = D
         fit_parent, fit_child = fit_cov.index_select(0, constant_on(_PARENT_PART, dev)), fit_cov[1:]
     else:
         fit_cov = None
+    available = mask[:, :, None, None, None]
     for _ in range(rounds):
+        go, bp = fused[:, 0], fused[:, 1:]
         J = joints(go, bp, betas)
         J = J - J[:, :1]
         boost, scale, _ = view_difficulty(errors, go, J, cam_rel)
@@ -165,16 +164,16 @@ def fuse_fits(fits, mask: torch.Tensor, joints: JointsFn, errors: ErrorModel = D
             local_j = bp[:, None]                                                       # [B, 1, 21, 3, 3]
             fit_j = fit_parent + local_j @ fit_child @ local_j.transpose(-1, -2)
             info = inv_3x3(scale[..., None, None].pow(2) * (iso * eye + depth * aa) + fit_j)
-        bp = _info_weighted_step(bp_v, bp, info * mask[:, :, None, None, None])
-        # The orientation's inverse in closed form, ``R^T diag(1 / var) R``.
+        # The orientation's inverse in closed form, ``R^T diag(1 / var) R``; all 22 parts (their
+        # errors independent) in one step.
         info_g = (fits.cam_R.transpose(-1, -2) / (rot_var * boost[..., None].pow(2))[..., None, :]) @ fits.cam_R
-        go = _info_weighted_step(go_v, go, info_g * mask[:, :, None, None])
+        info = torch.cat([info_g[:, :, None], info], dim=2) * available
+        fused = _info_weighted_step(local, fused, info, mask)
     # One view: its own fit exactly (the steps above leave it within float rounding).
     first = mask.int().argmax(1)
     rows = torch.arange(mask.shape[0], device=dev)
-    go = torch.where(single[:, None, None], go_v[rows, first], go)
-    bp = torch.where(single[:, None, None, None], bp_v[rows, first], bp)
-    return part_rotations_from_local(go, bp), betas
+    fused = torch.where(single[:, None, None, None], local[rows, first], fused)
+    return part_rotations_from_local(fused[:, 0], fused[:, 1:]), betas
 
 
 __all__ = ["fuse_fits", "resolve_swaps", "JointsFn"]

@@ -85,3 +85,24 @@ def test_rotation_exp_matches_roma_and_the_small_angle_limit():
     w[:20] *= 1e-7                                    # below the series threshold
     assert torch.allclose(rotation_exp(w), roma.rotvec_to_rotmat(w), atol=1e-12)
     assert torch.allclose(rotation_exp(w.float()), roma.rotvec_to_rotmat(w.float()), atol=1e-6)
+
+
+def test_rotation_log_matches_roma_near_zero_and_half_turns():
+    import roma
+
+    from fusion_model.rotations import rotation_exp, rotation_log
+
+    g = torch.Generator().manual_seed(4)
+    axis = torch.nn.functional.normalize(torch.randn(3000, 3, generator=g, dtype=torch.float64), dim=-1)
+    angle = torch.rand(3000, 1, generator=g, dtype=torch.float64) * torch.pi
+    angle[:100] *= 1e-7                                         # below the series threshold
+    angle[100:300] = torch.pi - angle[100:300] * 1e-5           # within 1e-5 rad of a half turn
+    angle[300:400] = torch.pi / 2 + (angle[300:400] - 1.5) * 1e-3   # either side of the branch at 90 deg
+    w = axis * angle
+    for dt, tol in ((torch.float64, 1e-10), (torch.float32, 2e-6)):
+        R = roma.rotvec_to_rotmat(w).to(dt)
+        out = rotation_log(R)
+        # At a half turn +axis and -axis are the same rotation: compare the rotations there.
+        assert torch.allclose(rotation_exp(out.double()), R.double(), atol=tol)
+        assert torch.allclose(out[300:], roma.rotmat_to_rotvec(R)[300:], atol=tol)
+        assert torch.allclose(out.norm(dim=-1), angle[:, 0].to(dt), atol=10 * tol)

@@ -1,5 +1,6 @@
 """The closed-form fit of the body model to a surface, and the nearest-rotation projection."""
 
+import pytest
 import roma
 import torch
 
@@ -51,16 +52,29 @@ def test_fit_is_equivariant_to_rotations_and_translations_of_the_points():
     assert torch.allclose(a.betas, c.betas, atol=2e-3)
 
 
-def test_nearest_rotation_matches_roma_and_handles_degenerate_matrices():
+@pytest.mark.parametrize("route", ["svd", "iteration", "graph"])
+def test_nearest_rotation_matches_roma_and_handles_degenerate_matrices(route, monkeypatch):
+    # Eagerly, a few matrices per call take the SVD and many the iteration; a graph export the
+    # iteration with its Gram-Schmidt fallback.
+    import fusion_model.rotations as rotations
+
+    if route == "graph":
+        monkeypatch.setattr(rotations, "exporting", lambda: True)
+    per_call = 22 if route == "svd" else 2000
     g = torch.Generator().manual_seed(0)
     R = roma.random_rotmat(2000, generator=g)
     for noise in (0.0, 0.1, 1.0):
         M = (R + noise * torch.randn(2000, 3, 3, generator=g)) * torch.rand(2000, 1, 1, generator=g).add(0.5)
-        assert torch.allclose(nearest_rotation(M), roma.special_procrustes(M), atol=2e-4)
+        out = torch.cat([nearest_rotation(c) for c in M.split(per_call)])
+        # The graph form's iteration is for near-rotations (det > 0, condition number up to about 100).
+        near = (torch.linalg.cond(M) < 100) & (torch.det(M) > 0) if route == "graph" else torch.ones(2000, dtype=torch.bool)
+        assert near.float().mean() > 0.5
+        assert torch.allclose(out[near], roma.special_procrustes(M)[near], atol=2e-4)
     special = torch.stack([torch.zeros(3, 3), torch.diag(torch.tensor([1.0, 1.0, -1.0])), torch.ones(3, 3)])
-    out = nearest_rotation(special)
-    assert torch.isfinite(out).all()
-    assert torch.allclose(torch.det(out), torch.ones(3), atol=1e-5)
+    for many in (False, True):
+        out = nearest_rotation(special.repeat(100 if many else 1, 1, 1))
+        assert torch.isfinite(out).all()
+        assert torch.allclose(torch.det(out), torch.ones(len(out)), atol=1e-5)
 
 
 def test_rotation_covariance_matches_the_fit_on_noisy_surfaces():
