@@ -331,6 +331,32 @@ def test_predicting_stream_on_the_wire_follows_constant_velocity_exactly():
         np.testing.assert_allclose(m.people[0].joints, _moving(m.timestamp).joints, atol=1e-9)
 
 
+def test_bench_publish_keeps_each_fused_frame_set_with_its_own_cost():
+    """Frame sets that fuse nobody are left out with their cost: the kept sets' compute times are
+    theirs (each kept set sleeps 5 ms in the fusion; the empty ones return at once)."""
+    from types import SimpleNamespace
+
+    from multiview.bench.publish import fuse_timed
+    from multiview.teleop.filters import LiveFilter
+
+    stamps = np.arange(12) / 30.0
+    empty = {0, 1, 2, 7}
+    tracks = [SimpleNamespace(num_frames=12 + c, timestamps=np.append(stamps, 1.0)[: 12 + c] + 1e-3 * c,
+                              views=lambda k: [k]) for c in range(2)]
+
+    def fuse(views: Sequence[Sequence[int]], t: float) -> list[PersonState]:
+        if views[0][0] in empty:
+            return []
+        time.sleep(0.005)
+        return [_moving(t)]
+
+    times, people, compute = fuse_timed(tracks, fuse, LiveFilter(params=None))
+    kept = [k for k in range(12) if k not in empty]
+    np.testing.assert_allclose(times, stamps[kept] + 5e-4)  # the cameras' mean time
+    assert len(people) == len(compute) == len(kept) and np.all(compute >= 0.005), compute
+    np.testing.assert_allclose([p[0].joints for p in people], [_moving(t).joints for t in times])
+
+
 def test_bench_publish_scores_modes_against_a_closed_form_truth():
     """Constant velocity: the predicting stream is exact at its send time, the interpolating one
     trails by its lag (error = speed x lag); the predicting mode's added latency is the fusion time."""

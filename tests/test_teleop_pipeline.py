@@ -153,3 +153,28 @@ def test_pipeline_fuses_a_frame_where_one_camera_saw_nobody(capture_and_model):
     k = next(k for k in range(cap.tracks["cam0"].num_frames) if cap.views("cam0", k))
     people = pipe.fuse_frame([cap.views("cam0", k), []], timestamp=0.0)
     assert len(people) == 1 and people[0].single_view and np.all(np.isfinite(people[0].joints))
+
+
+def test_bench_publish_on_a_given_capture_with_frame_sets_that_fuse_nobody(tmp_path):
+    """`mvfuse bench publish --capture DIR`: frame sets where nobody was seen are left out of the
+    fused frames with their compute time, and a capture in the temp dir is named, not "synthetic"."""
+    import pickle
+
+    from multiview.bench.publish import fuse_capture, run
+    from multiview.capture import read_capture
+    from multiview.synth_capture import SynthCaptureConfig, synth_capture
+
+    cap = tmp_path / "cap"
+    synth_capture(cap, SynthCaptureConfig(cameras=2, people=1, frames=30, seed=3))
+    model = fusion_weights()
+    before = fuse_capture(read_capture(cap, progress=False), model, None)
+    blank = (0, 1, 12)
+    for cam in ("cam0", "cam1"):
+        for k in blank:
+            (cap / "cameras" / cam / "predictions" / f"{k:06d}.pkl").write_bytes(pickle.dumps([]))
+    after = fuse_capture(read_capture(cap, progress=False), model, None)
+    keep = ~np.isin(np.round(before.times * 30.0), blank)
+    np.testing.assert_allclose(after.times, before.times[keep])
+    assert len(after.compute_s) == len(after.times) == len(after.people)
+    report = run(str(cap), model, None, 30, 50.0, [(0.03, 0.0)], 0.1, 0)
+    assert report["capture"] == str(cap) and report["fused_frames"] == len(after.times)

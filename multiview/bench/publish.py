@@ -43,12 +43,17 @@ import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from multiview.cli import add_subcommand
 from multiview.cli.teleop import add_step_limit_arguments
 from multiview.teleop.motion import StepLimit, step_limit_or_none
+
+if TYPE_CHECKING:
+    from multiview.teleop.filters import LiveFilter
+    from multiview.teleop.fuse import FuseFn
 
 TARGET_ADDED_P99_MS = 10.0
 TARGET_ERROR_RATIO = 1.2
@@ -57,11 +62,12 @@ ROBOT_HZ = 50.0  # the control rate of the robot that samples the stream (SONIC'
 
 @dataclass(frozen=True)
 class FusedRun:
-    """The fused, filtered frames of a capture and what each cost."""
+    """The fused, filtered frames of a capture and what each cost (frame sets that fused nobody
+    are left out: they reach no publisher)."""
 
     times: np.ndarray  # [K] s, capture clock of each fused frame set
     people: list  # [K] tuples of PersonState
-    compute_s: np.ndarray  # [K] s, fusion + filter of each set
+    compute_s: np.ndarray  # [K] s, fusion + filter of each fused frame set
     truth_t: np.ndarray  # [T] s
     truth_joints: np.ndarray  # [T, 24, 3] m, world, person 0
 
@@ -78,23 +84,30 @@ def fuse_capture(capture, model: str, body: str | None) -> FusedRun:  # noqa: AN
         raise ValueError("the capture has no [ground_truth]; the benchmark scores against it "
                          "(mvfuse synth capture writes one)")
     truth = load_result(gt)
-    names = capture.camera_names
-    tracks = [capture.tracks[n] for n in names]
-    T = min(t.num_frames for t in tracks)
-    fuse = pipeline_fuse(_pipeline(capture, model, body))
-    filt = LiveFilter()
+    tracks = [capture.tracks[n] for n in capture.camera_names]
+    times, people, cost = fuse_timed(tracks, pipeline_fuse(_pipeline(capture, model, body)), LiveFilter())
+    return FusedRun(times, people, cost, truth.timestamps.astype(np.float64), truth.joints[0].astype(np.float64))
+
+
+def fuse_timed(tracks: list, fuse: FuseFn, filt: LiveFilter) -> tuple[np.ndarray, list, np.ndarray]:
+    """Frame set ``k`` of ``tracks`` (``multiview.capture`` tracks, in rig order; ``k`` up to the
+    shortest) through ``fuse`` and ``filt``, at the tracks' mean timestamp.
+
+    Returns ``(times [K] s, people [K] tuples of PersonState, compute [K] s)`` for the ``K`` frame
+    sets where somebody was fused, each with its own fusion + filter wall time.
+    """
     times, people, cost = [], [], []
-    for k in range(T):
+    for k in range(min(t.num_frames for t in tracks)):
         t = float(np.mean([tr.timestamps[k] for tr in tracks]))
         views = [tr.views(k) for tr in tracks]
         t0 = time.perf_counter()
         fused = filt(tuple(fuse(views, t)), t)
-        cost.append(time.perf_counter() - t0)
+        spent = time.perf_counter() - t0
         if fused:
             times.append(t)
             people.append(fused)
-    return FusedRun(np.array(times), people, np.array(cost), truth.timestamps.astype(np.float64),
-                    truth.joints[0].astype(np.float64))
+            cost.append(spent)
+    return np.array(times, dtype=np.float64), people, np.array(cost, dtype=np.float64)
 
 
 def _truth_at(run: FusedRun, t: np.ndarray) -> np.ndarray:
@@ -131,7 +144,7 @@ def simulate(run: FusedRun, mode: str, delay_s: float, jitter_s: float, rate_hz:
 
     rng = np.random.default_rng(seed)
     delays = delay_s + rng.uniform(0.0, jitter_s, len(run.times))
-    arrivals = run.times + delays + run.compute_s[: len(run.times)]
+    arrivals = run.times + delays + run.compute_s
     order = np.argsort(arrivals, kind="stable")
     buf = PoseBuffer()
     pub = StreamPublisher(buf, "tcp://127.0.0.1:*", rate_hz=rate_hz, mode=mode, horizon_s=horizon_s,
@@ -219,8 +232,12 @@ def simulate(run: FusedRun, mode: str, delay_s: float, jitter_s: float, rate_hz:
 def run(capture_dir: str | None, model: str, body: str | None, frames: int, rate_hz: float,
         delays: list[tuple[float, float]], horizon_s: float, seed: int, velocity_frames: int = 4,
         fusion_ms: float | None = None, step_limit: StepLimit | None = StepLimit()) -> dict[str, object]:
+    """The report of ``mvfuse bench publish`` (module doc): ``capture_dir`` (``None``: a synthetic
+    two-camera capture of ``frames`` frames at 30 fps, generated here) fused once, then the
+    publisher simulated per mode for each ``(delay_s, jitter_s)`` of ``delays``."""
     from multiview.capture import read_capture
 
+    generated = capture_dir is None
     with tempfile.TemporaryDirectory(prefix="mvfuse_bench_publish_") as tmp:
         if capture_dir is None:
             from multiview.synth_capture import SynthCaptureConfig, synth_capture
@@ -229,6 +246,8 @@ def run(capture_dir: str | None, model: str, body: str | None, frames: int, rate
             synth_capture(capture_dir, SynthCaptureConfig(cameras=2, people=1, frames=frames, fps=30.0, seed=seed))
         capture = read_capture(capture_dir, progress=False)
         fused = fuse_capture(capture, model, body)
+    if len(fused.times) < 3:
+        raise ValueError(f"{capture_dir}: {len(fused.times)} frame sets fused somebody; the benchmark needs at least 3")
     compute = fused.compute_s * 1e3
     if fusion_ms is not None:
         fused = replace(fused, compute_s=np.full_like(fused.compute_s, fusion_ms / 1e3))
@@ -245,7 +264,7 @@ def run(capture_dir: str | None, model: str, body: str | None, frames: int, rate
             m["meets_target"] = bool(m["added_latency_ms"]["p99"] <= TARGET_ADDED_P99_MS  # type: ignore[index]
                                      and m["error_ratio_vs_interpolate"] <= TARGET_ERROR_RATIO)
         rows.append({"estimator_delay_ms": delay * 1e3, "jitter_ms": jitter * 1e3, "modes": modes})
-    return {"benchmark": "publish", "capture": "synthetic" if capture_dir.startswith(tempfile.gettempdir()) else capture_dir,
+    return {"benchmark": "publish", "capture": "synthetic" if generated else capture_dir,
             "rate_hz": rate_hz, "camera_fps": 30.0, "fused_frames": len(fused.times), "horizon_s": horizon_s,
             "velocity_frames": velocity_frames, "simulated_fusion_ms": fusion_ms,
             "step_limit": None if step_limit is None else {
