@@ -331,6 +331,14 @@ def test_predicting_stream_on_the_wire_follows_constant_velocity_exactly():
         np.testing.assert_allclose(m.people[0].joints, _moving(m.timestamp).joints, atol=1e-9)
 
 
+def test_bench_percentiles_of_known_values():
+    from multiview.bench import percentiles
+
+    assert percentiles([]) == {"p50": None, "p99": None, "max": None}
+    # 0..100: the p-th percentile is p; a fifth decimal is rounded away.
+    assert percentiles(np.arange(101) + 1e-5) == {"p50": 50.0, "p99": 99.0, "max": 100.0}
+
+
 def test_bench_publish_keeps_each_fused_frame_set_with_its_own_cost():
     """Frame sets that fuse nobody are left out with their cost: the kept sets' compute times are
     theirs (each kept set sleeps 5 ms in the fusion; the empty ones return at once)."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -20,6 +20,16 @@ def time_call(fn: Callable[[], object], repeats: int, warmup: int = 10) -> np.nd
         fn()
         out[i] = (time.perf_counter() - t0) * 1e3
     return out
+
+
+def percentiles(values: Sequence[float] | np.ndarray) -> dict[str, float | None]:
+    """``{"p50", "p99", "max"}`` of ``values`` (any unit, kept), rounded to 4 decimals (0.1 us
+    in milliseconds); all ``None`` when there are none."""
+    a = np.asarray(values, dtype=np.float64)
+    if a.size == 0:
+        return {"p50": None, "p99": None, "max": None}
+    return {"p50": round(float(np.percentile(a, 50)), 4), "p99": round(float(np.percentile(a, 99)), 4),
+            "max": round(float(a.max()), 4)}
 
 
 class threads:

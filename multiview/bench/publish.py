@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from multiview.bench import percentiles
 from multiview.cli import add_subcommand
 from multiview.cli.teleop import add_step_limit_arguments
 from multiview.teleop.motion import StepLimit, step_limit_or_none
@@ -114,13 +115,6 @@ def _truth_at(run: FusedRun, t: np.ndarray) -> np.ndarray:
     """Truth joints ``[N, 24, 3]`` at capture times ``t`` (linear between the 30 fps truth frames)."""
     flat = run.truth_joints.reshape(len(run.truth_t), -1)
     return np.stack([np.interp(t, run.truth_t, flat[:, i]) for i in range(flat.shape[1])], -1).reshape(-1, 24, 3)
-
-
-def _pcts(a: np.ndarray) -> dict[str, float | None]:
-    if len(a) == 0:
-        return {"p50": None, "p99": None, "max": None}
-    return {"p50": round(float(np.percentile(a, 50)), 3), "p99": round(float(np.percentile(a, 99)), 3),
-            "max": round(float(np.max(a)), 3)}
 
 
 def _jerk(t: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -207,8 +201,9 @@ def simulate(run: FusedRun, mode: str, delay_s: float, jitter_s: float, rate_hz:
     out: dict[str, object] = {
         "mode": mode, "send_on_fresh": pub.send_on_fresh, "messages": len(msgs),
         "rate_hz": round((len(msgs) - 1) / span, 2) if span > 0 else None,
-        "added_latency_ms": _pcts(added), "publisher_latency_ms": _pcts(own), "reached_latency_ms": _pcts(reached),
-        "pose_age_at_send_ms": _pcts((t_live - stamps) * 1e3),
+        "added_latency_ms": percentiles(added), "publisher_latency_ms": percentiles(own),
+        "reached_latency_ms": percentiles(reached),
+        "pose_age_at_send_ms": percentiles((t_live - stamps) * 1e3),
         "error_at_send_mm": {"joints_mean": round(float(err_send.mean()), 2), "root_mean": round(float(err_send[:, 0].mean()), 2),
                              "joints_p99": round(float(np.percentile(err_send, 99)), 2)},
         "error_at_timestamp_mm": {"joints_mean": round(float(err_stamp.mean()), 2),
@@ -270,7 +265,7 @@ def run(capture_dir: str | None, model: str, body: str | None, frames: int, rate
             "step_limit": None if step_limit is None else {
                 "max_step_m": step_limit.max_step_m, "max_turn_deg": round(math.degrees(step_limit.max_turn_rad), 6),
                 "max_joint_step_m": step_limit.max_joint_step_m},
-            "fusion_filter_ms": _pcts(compute), "targets": {"added_p99_ms": TARGET_ADDED_P99_MS,
+            "fusion_filter_ms": percentiles(compute), "targets": {"added_p99_ms": TARGET_ADDED_P99_MS,
                                                              "error_ratio": TARGET_ERROR_RATIO},
             "runs": rows}
 

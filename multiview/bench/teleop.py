@@ -26,10 +26,9 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from multiview.bench import threads
+from multiview.bench import percentiles, threads
 from multiview.cli import add_subcommand
 
 TARGET_P99_MS = 5.0
@@ -38,12 +37,6 @@ TARGET_P99_MS = 5.0
 def _rss_mb() -> float:
     with open("/proc/self/statm") as fh:
         return int(fh.read().split()[1]) * resource.getpagesize() / 2**20
-
-
-def _pcts(ms: list[float] | np.ndarray) -> dict[str, float]:
-    a = np.asarray(ms, dtype=np.float64)
-    return {"p50": round(float(np.percentile(a, 50)), 4), "p99": round(float(np.percentile(a, 99)), 4),
-            "max": round(float(a.max()), 4)}
 
 
 def _pipeline(capture, model: str, body: str | None):  # noqa: ANN001, ANN202
@@ -109,7 +102,7 @@ def synchronous(capture, model: str, body: str | None, repeats: int = 3) -> dict
     finally:
         pub.close()
     elapsed = time.perf_counter() - t_loop
-    out: dict[str, object] = {f"{k}_ms": _pcts(v) for k, v in stages.items()}
+    out: dict[str, object] = {f"{k}_ms": percentiles(v) for k, v in stages.items()}
     out["frame_sets"] = n_sets
     out["fuse_errors"] = errors
     out["unpaced_frame_sets_per_s"] = round(n_sets / elapsed, 1)
