@@ -177,6 +177,7 @@ def run(capture_dir: str | None, model: str, body: str | None, duration_s: float
         n_threads: int) -> dict[str, object]:
     from multiview.capture import read_capture
 
+    generated = capture_dir is None
     with tempfile.TemporaryDirectory(prefix="mvfuse_bench_teleop_") as tmp:
         if capture_dir is None:
             from multiview.synth_capture import SynthCaptureConfig, synth_capture
@@ -191,7 +192,7 @@ def run(capture_dir: str | None, model: str, body: str | None, duration_s: float
             lv = live(capture, model, body, duration_s)
     p99 = sync["added_ms"]["p99"]  # type: ignore[index]
     return {
-        "benchmark": "teleop", "capture": capture_dir if not capture_dir.startswith(tempfile.gettempdir()) else "synthetic",
+        "benchmark": "teleop", "capture": "synthetic" if generated else capture_dir,
         "model": model, "threads": n_threads, "torch": torch.__version__, "cpu": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(), "target_added_p99_ms": TARGET_P99_MS, "meets_target": bool(p99 <= TARGET_P99_MS),
         "synchronous": sync, "live": lv,
