@@ -16,6 +16,15 @@ def _args(*argv: str):
     return build_parser().parse_args(["teleop", *argv])
 
 
+def test_publish_config_and_cli_default_to_the_step_limit_default():
+    """One place for the per-tick bound's defaults: StepLimit's, in the options' units."""
+    from multiview.teleop.motion import StepLimit, step_limit_or_none
+
+    p = PublishConfig()
+    assert step_limit_or_none(p.max_step_m, p.max_turn_deg, p.max_joint_step_m) == StepLimit()
+    assert config_from_args(_args("--source", "synthetic")).publish == p
+
+
 def test_cli_options_map_onto_the_typed_config():
     cfg = config_from_args(_args("--source", "replay:cap", "--rig", "auto:5", "--height", "1.8", "--stats-out",
                                  "run/s.json", "--speed", "2", "--estimator", "replay", "--rate", "25",

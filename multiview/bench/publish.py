@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import tempfile
 import time
 from dataclasses import dataclass, replace
@@ -263,7 +262,7 @@ def run(capture_dir: str | None, model: str, body: str | None, frames: int, rate
             "rate_hz": rate_hz, "camera_fps": 30.0, "fused_frames": len(fused.times), "horizon_s": horizon_s,
             "velocity_frames": velocity_frames, "simulated_fusion_ms": fusion_ms,
             "step_limit": None if step_limit is None else {
-                "max_step_m": step_limit.max_step_m, "max_turn_deg": round(math.degrees(step_limit.max_turn_rad), 6),
+                "max_step_m": step_limit.max_step_m, "max_turn_deg": step_limit.max_turn_deg,
                 "max_joint_step_m": step_limit.max_joint_step_m},
             "fusion_filter_ms": percentiles(compute), "targets": {"added_p99_ms": TARGET_ADDED_P99_MS,
                                                              "error_ratio": TARGET_ERROR_RATIO},

@@ -91,8 +91,6 @@ def _bound(text: str) -> float:
 def add_step_limit_arguments(g: argparse._ActionsContainer) -> None:
     """``--max-step``, ``--max-turn``, ``--max-joint-step``: the publisher's per-tick bound
     (:class:`~multiview.teleop.motion.StepLimit`; shared with ``mvfuse bench publish``)."""
-    import math
-
     from multiview.teleop.motion import StepLimit
 
     d = StepLimit()
@@ -101,9 +99,9 @@ def add_step_limit_arguments(g: argparse._ActionsContainer) -> None:
                         f"{d.max_step_m * 50:g} m/s at 50 Hz); a "
                         "farther new estimate (a view dropping in or out, a single-view fallback) is blended toward "
                         "and flagged 'blending'; 0: no bound. E.g. mvfuse teleop --source synthetic:20 --max-step 0.03")
-    g.add_argument("--max-turn", type=_bound, default=round(math.degrees(d.max_turn_rad), 9), metavar="DEGREES",
+    g.add_argument("--max-turn", type=_bound, default=d.max_turn_deg, metavar="DEGREES",
                    help=f"the most the published root orientation turns per tick (default "
-                        f"{math.degrees(d.max_turn_rad):g}; e.g. --max-turn 20 for "
+                        f"{d.max_turn_deg:g}; e.g. --max-turn 20 for "
                         "fast spins); 0: no bound")
     g.add_argument("--max-joint-step", type=_bound, default=d.max_joint_step_m, metavar="METRES",
                    help=f"the most any joint moves per tick relative to the root, in the root's frame (the pose; "

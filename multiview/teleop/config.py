@@ -17,9 +17,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from multiview.teleop.motion import StepLimit
 from multiview.teleop.runtime import RuntimeConfig
 
 DEFAULT_AUTO_SECONDS = 10.0
+_STEP_LIMIT = StepLimit()  # PublishConfig's default bound, in the options' units
 
 
 @dataclass(frozen=True)
@@ -118,9 +120,9 @@ class PublishConfig:
     person: int | None = None
     mode: str = "predict"
     horizon_s: float = 0.1
-    max_step_m: float = 0.05
-    max_turn_deg: float = 10.0
-    max_joint_step_m: float = 0.25
+    max_step_m: float = _STEP_LIMIT.max_step_m
+    max_turn_deg: float = _STEP_LIMIT.max_turn_deg
+    max_joint_step_m: float = _STEP_LIMIT.max_joint_step_m
 
     def __post_init__(self) -> None:
         if self.rate_hz <= 0:

@@ -106,6 +106,12 @@ class StepLimit:
         """Whether any of the three bounds is set."""
         return bool(self.max_step_m or self.max_turn_rad or self.max_joint_step_m)
 
+    @property
+    def max_turn_deg(self) -> float:
+        """``max_turn_rad`` in degrees, the unit of ``--max-turn`` (rounded to 1e-9 degrees, so that
+        degrees given there read back as given)."""
+        return round(math.degrees(self.max_turn_rad), 9)
+
 
 def step_limit_or_none(max_step_m: float, max_turn_deg: float, max_joint_step_m: float) -> StepLimit | None:
     """The :class:`StepLimit` of the options' units (metres, degrees, metres: ``--max-step``,
