@@ -8,6 +8,10 @@ Measured in one run on the shipped (or given) checkpoint, 2 views:
 * batched offline throughput (frames/s) on all threads;
 * either for torch eager or the exported graph on ONNX Runtime (:mod:`fusion_model.onnx_graph`),
   or both in turn (``--runtime both``);
+* the torch path's parts at batch 1 on one thread: both views' closed-form fits
+  (``torch_surface_fit_ms_p50``) and the view fusion + network on them (``torch_network_ms_p50``);
+  always measured in torch, whichever ``--runtime``, hence the prefix even when the other keys
+  have none;
 * iterative multi-view fitting (the ``mvfuse eval`` baseline) per frame, batched, and the speedup.
 """
 
@@ -27,7 +31,8 @@ from multiview.cli import add_subcommand
 def run(model_path: str = "default", repeats: int = 300, batch: int = 4096, fit_frames: int = 32,
         fit_steps: int = 300, n_threads: int | None = None, runtime: str = "torch") -> dict[str, object]:
     """The measurements (module doc) for ``runtime`` ``"torch"``, ``"onnxruntime"`` or ``"both"``
-    (each runtime's keys prefixed with its name, measured in turn in this one run)."""
+    (for ``"both"`` each runtime's keys prefixed with its name, measured in turn in this one run;
+    the torch path's parts are ``torch_``-prefixed always)."""
     from fusion_model import load_fusion_model
     from fusion_model.evaluate import benchmark_batch, run_iterative
     from fusion_model.onnx_graph import with_runtime
