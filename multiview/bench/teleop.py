@@ -26,10 +26,9 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from multiview.bench import threads
+from multiview.bench import percentiles, threads
 from multiview.cli import add_subcommand
 
 TARGET_P99_MS = 5.0
@@ -38,12 +37,6 @@ TARGET_P99_MS = 5.0
 def _rss_mb() -> float:
     with open("/proc/self/statm") as fh:
         return int(fh.read().split()[1]) * resource.getpagesize() / 2**20
-
-
-def _pcts(ms: list[float] | np.ndarray) -> dict[str, float]:
-    a = np.asarray(ms, dtype=np.float64)
-    return {"p50": round(float(np.percentile(a, 50)), 4), "p99": round(float(np.percentile(a, 99)), 4),
-            "max": round(float(a.max()), 4)}
 
 
 def _pipeline(capture, model: str, body: str | None):  # noqa: ANN001, ANN202
@@ -109,7 +102,7 @@ def synchronous(capture, model: str, body: str | None, repeats: int = 3) -> dict
     finally:
         pub.close()
     elapsed = time.perf_counter() - t_loop
-    out: dict[str, object] = {f"{k}_ms": _pcts(v) for k, v in stages.items()}
+    out: dict[str, object] = {f"{k}_ms": percentiles(v) for k, v in stages.items()}
     out["frame_sets"] = n_sets
     out["fuse_errors"] = errors
     out["unpaced_frame_sets_per_s"] = round(n_sets / elapsed, 1)
@@ -184,6 +177,7 @@ def run(capture_dir: str | None, model: str, body: str | None, duration_s: float
         n_threads: int) -> dict[str, object]:
     from multiview.capture import read_capture
 
+    generated = capture_dir is None
     with tempfile.TemporaryDirectory(prefix="mvfuse_bench_teleop_") as tmp:
         if capture_dir is None:
             from multiview.synth_capture import SynthCaptureConfig, synth_capture
@@ -198,7 +192,7 @@ def run(capture_dir: str | None, model: str, body: str | None, duration_s: float
             lv = live(capture, model, body, duration_s)
     p99 = sync["added_ms"]["p99"]  # type: ignore[index]
     return {
-        "benchmark": "teleop", "capture": capture_dir if not capture_dir.startswith(tempfile.gettempdir()) else "synthetic",
+        "benchmark": "teleop", "capture": "synthetic" if generated else capture_dir,
         "model": model, "threads": n_threads, "torch": torch.__version__, "cpu": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(), "target_added_p99_ms": TARGET_P99_MS, "meets_target": bool(p99 <= TARGET_P99_MS),
         "synchronous": sync, "live": lv,
