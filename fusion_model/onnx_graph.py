@@ -26,6 +26,7 @@ the same graph in minutes on this path's ~3,400 traced ops, so it is not used.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -217,11 +218,25 @@ class OnnxFusion:
         return self.fuse(points_cam, cam_R, cam_t, mask)
 
 
+@functools.cache
+def graph_code_digest() -> str:
+    """SHA-256 of the code a graph is traced from (every ``.py`` of :mod:`fusion_model`) and of
+    the torch version that traces it: the same weights traced by other code are another graph."""
+    h = hashlib.sha256(torch.__version__.encode())
+    root = Path(__file__).resolve().parent
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def cached_export(model, cache_dir: str | Path | None = None) -> Path:
     """The ONNX export of ``model`` in the cache (``~/.cache/mvfuse/onnx`` or
-    ``$MVFUSE_CACHE/onnx``), written on first use (a few seconds)."""
+    ``$MVFUSE_CACHE/onnx``), written on first use (a few seconds); named by the weights
+    (:func:`model_digest`) and the code (:func:`graph_code_digest`), so that an upgrade of this
+    package re-exports instead of running the graph the previous code traced."""
     root = Path(cache_dir) if cache_dir else Path(os.environ.get("MVFUSE_CACHE", Path.home() / ".cache" / "mvfuse")) / "onnx"
-    path = root / f"fusion-{model_digest(model)}.onnx"
+    path = root / f"fusion-{model_digest(model)}-{graph_code_digest()}.onnx"
     if not (path.exists() and path.with_name(path.name + ".json").exists()):
         export_onnx(model, path)
     return path
@@ -238,4 +253,5 @@ def with_runtime(model, runtime: str = "torch", *, onnx: str | Path | None = Non
     return OnnxFusion(model, onnx if onnx is not None else cached_export(model), threads=threads)
 
 
-__all__ = ["FusionGraph", "OnnxFusion", "export_onnx", "cached_export", "with_runtime", "model_digest", "OPSET"]
+__all__ = ["FusionGraph", "OnnxFusion", "export_onnx", "cached_export", "with_runtime", "model_digest",
+           "graph_code_digest", "OPSET"]

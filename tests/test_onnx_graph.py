@@ -136,3 +136,16 @@ def test_single_frame_call_as_the_live_path(model, engine):
     with torch.inference_mode():
         want = model.fuse(full, b.R[0], b.t[0])
     assert np.allclose(got.joints.numpy(), want.joints.numpy(), atol=1e-4)
+
+
+def test_cache_holds_one_export_per_weights_and_code(model, monkeypatch, tmp_path):
+    # A graph traced by other code (an upgrade) is another file, not the stale one reused.
+    import fusion_model.onnx_graph as onnx_graph
+
+    first = onnx_graph.cached_export(model, tmp_path)
+    stamp = first.stat().st_mtime_ns
+    assert onnx_graph.cached_export(model, tmp_path) == first and first.stat().st_mtime_ns == stamp
+    monkeypatch.setattr(onnx_graph, "graph_code_digest", lambda: "0123456789abcdef")
+    other = onnx_graph.cached_export(model, tmp_path)
+    assert other != first and other.exists() and other.with_name(other.name + ".json").exists()
+    assert onnx_graph.model_digest(model) in first.name and onnx_graph.model_digest(model) in other.name
