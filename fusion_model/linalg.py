@@ -27,26 +27,33 @@ def constant_on(t: torch.Tensor, device: torch.device) -> torch.Tensor:
 # Cofactor (i, j) of a 3 x 3 matrix, flattened row-major: M[a] M[b] - M[c] M[d] (the 9 quadruples in a row).
 _COF = torch.tensor([[4, 8, 5, 7], [5, 6, 3, 8], [3, 7, 4, 6],
                      [7, 2, 8, 1], [8, 0, 6, 2], [6, 1, 7, 0],
-                     [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]]).flatten()
+                     [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]])
+# The same quadruples in the transposed order: the adjugate, C^T, without a transpose (ONNX
+# Runtime's Transpose of [*, 3, 3] takes about 10x a gather of the same entries).
+_ADJ = _COF[[0, 3, 6, 1, 4, 7, 2, 5, 8]].flatten()
+_COF = _COF.flatten()
 
 
-def cofactors_3x3(M: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(*, 3, 3)`` -> (the cofactor matrix ``(*, 3, 3)``, the determinant ``(*)``): ``M^-T = C / det``.
+def cofactors_3x3(M: torch.Tensor, *, adjugate: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(*, 3, 3)`` -> (the cofactor matrix ``C (*, 3, 3)``, or its transpose the adjugate with
+    ``adjugate=True``; the determinant ``(*)``): ``M^-T = C / det``, ``M^-1 = C^T / det``.
 
     One gather of the nine entries and one multiply-subtract (fewer ops than three cross
     products, which matters at batch 1 and in an exported graph); ``index_select``, not
     advanced indexing, on the matrices as rows (along the last of more dims it is as slow).
     """
     m = M.reshape(-1, 9)
-    pairs = m.index_select(1, constant_on(_COF, M.device)).view(-1, 9, 4)
+    pairs = m.index_select(1, constant_on(_ADJ if adjugate else _COF, M.device)).view(-1, 9, 4)
     cof = pairs[..., 0] * pairs[..., 1] - pairs[..., 2] * pairs[..., 3]
-    return cof.view(M.shape), (m[:, :3] * cof[:, :3]).sum(-1).view(M.shape[:-2])
+    # det = M's first row against C's first row (the adjugate's first column).
+    first = cof[:, ::3] if adjugate else cof[:, :3]
+    return cof.view(M.shape), (m[:, :3] * first).sum(-1).view(M.shape[:-2])
 
 
 def inv_3x3(M: torch.Tensor) -> torch.Tensor:
     """``(*, 3, 3)`` invertible matrices -> their inverses (the adjugate over the determinant)."""
-    cof, det = cofactors_3x3(M)
-    return cof.transpose(-1, -2) / det[..., None, None]
+    adj, det = cofactors_3x3(M, adjugate=True)
+    return adj / det[..., None, None]
 
 
 def solve_3x3(M: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

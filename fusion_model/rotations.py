@@ -35,8 +35,13 @@ def matrix_to_rot6d(R: torch.Tensor) -> torch.Tensor:
 
 def rot6d_to_matrix(r6d: torch.Tensor) -> torch.Tensor:
     """``(*, 6)`` -> ``(*, 3, 3)`` rotation matrices by Gram-Schmidt (see module doc)."""
-    # roma.special_gramschmidt takes the two vectors as the columns of (*, 3, 2).
-    return roma.special_gramschmidt(torch.stack([r6d[..., :3], r6d[..., 3:]], dim=-1))
+    # roma.special_gramschmidt's steps, on the two halves as they are: roma flattens the batch
+    # dims and restores them from Python sizes, which a traced ONNX export can freeze to the
+    # example's batch (it did, in the whole fusion graph).
+    b1 = torch.nn.functional.normalize(r6d[..., :3], dim=-1)
+    a2 = r6d[..., 3:]
+    b2 = torch.nn.functional.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1)
+    return torch.stack([b1, b2, torch.linalg.cross(b1, b2, dim=-1)], dim=-1)
 
 
 def axis_angle_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
@@ -151,16 +156,15 @@ def rotation_exp(rotvec: torch.Tensor) -> torch.Tensor:
     return eye + sinc * K + cosc * (K @ K)
 
 
-# vee(R - R^T) from the row-major entries: (R21 - R12, R02 - R20, R10 - R01).
-_VEE_PLUS, _VEE_MINUS = torch.tensor([7, 2, 3]), torch.tensor([5, 6, 1])
-_DIAG, _AXES = torch.tensor([0, 4, 8]), torch.arange(3)
+# The axes 0, 1, 2 (for a one-hot of an argmax over them).
+_AXES = torch.arange(3)
 
 
 def rotation_log(R: torch.Tensor) -> torch.Tensor:
     """``(*, 3, 3)`` rotations -> ``(*, 3)`` rotation vectors, angle in [0, pi]: the inverse of
-    :func:`rotation_exp`, equal to :func:`matrix_to_axis_angle` to float rounding, in about 40
-    tensor ops instead of roma's 110 (through a quaternion), which at one frame per call is
-    the view fusion's time.
+    :func:`rotation_exp`, equal to :func:`matrix_to_axis_angle` to float rounding, in about 45
+    tensor ops instead of roma's 110 (through a quaternion; 0.20 against 0.29 ms for 44
+    matrices, one thread), which at one frame per call is the view fusion's time.
 
     The angle is ``atan2(|w|, (tr R - 1) / 2)`` with ``w = vee(R - R^T) / 2 = sin(a) axis``
     (accurate at every angle, unlike ``acos``); the vector is ``a / sin(a) w``. Past 90 deg the
@@ -168,26 +172,19 @@ def rotation_log(R: torch.Tensor) -> torch.Tensor:
     axis^T`` (its largest diagonal entry's column, signed like ``w``): near 180 deg ``w``
     vanishes and its direction is rounding.
     """
-    if exporting():
-        # Traced into the whole fusion graph by the TorchScript ONNX exporter, this form came out
-        # with the example's batch size fixed (ONNX Runtime then rejects other batches); roma's
-        # conversion exports with a dynamic batch (tests/test_onnx_graph.py).
-        return roma.rotmat_to_rotvec(R)
-    dev = R.device
-    m = R.flatten(-2)
-    w = 0.5 * (m.index_select(-1, constant_on(_VEE_PLUS, dev)) - m.index_select(-1, constant_on(_VEE_MINUS, dev)))
-    diag = m.index_select(-1, constant_on(_DIAG, dev))
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = (row.unbind(-1) for row in R.unbind(-2))
+    w = 0.5 * torch.stack([r21 - r12, r02 - r20, r10 - r01], dim=-1)
+    diag = torch.stack([r00, r11, r22], dim=-1)
     cos = 0.5 * (diag.sum(-1, keepdim=True) - 1.0)
     sin = w.norm(dim=-1, keepdim=True)
     angle = torch.atan2(sin, cos)
     small = sin < 1e-4
     # a / sin(a), its series below the threshold (there cos > 0: a < 1e-4 rad).
     scale = torch.where(small, 1.0 + sin.pow(2) / 6.0, angle / sin.clamp_min(1e-4))
-    # Past 90 deg: the column of B = (R + R^T) / 2 - cos I with the largest diagonal entry.
-    eye = torch.eye(3, dtype=R.dtype, device=dev)
-    B = 0.5 * (R + R.transpose(-1, -2)) - cos[..., None] * eye
-    largest = (diag - cos).argmax(-1, keepdim=True) == constant_on(_AXES, dev)    # (*, 3), one True
-    col = (B * largest[..., None, :]).sum(-1)                                      # (*, 3), |col| > 0
+    # Past 90 deg: the column k of B = (R + R^T) / 2 - cos I with the largest diagonal entry,
+    # (R e_k + R^T e_k) / 2 - cos e_k (no transpose: ONNX Runtime's is slow on small matrices).
+    e = ((diag - cos).argmax(-1, keepdim=True) == constant_on(_AXES, R.device)).to(R.dtype)   # (*, 3) one-hot
+    col = 0.5 * ((R * e[..., None, :]).sum(-1) + (R * e[..., :, None]).sum(-2)) - cos * e      # (*, 3), |col| > 0
     axis = col * torch.where((col * w).sum(-1, keepdim=True) < 0, -angle, angle) / col.norm(dim=-1, keepdim=True)
     return torch.where(cos < 0, axis, scale * w)
 

@@ -321,9 +321,11 @@ class SurfaceFit(nn.Module):
             # rest->posed (A_j = [G_j | p_j - G_j J_j]), coordinates before joints ([B, S+1, 3, 24]):
             # the chain's sums are then one product, and the blend below another.
             rotated = torch.einsum("bjrc,sjc->bsrj", G24.index_select(1, self.bone_parent), self.bones)
-            posed = torch.mm(rotated.reshape(-1, NUM_JOINTS), self.chain_t).view(rotated.shape)
-            posed[..., 0] = self.rest_joints_t[..., 0]
-            posed[..., 1:] += self.rest_joints_t[..., :1] - rotated[..., :1]
+            # Every chain starts with the root's bone J_0, which is not rotated: the rotated one
+            # replaced in all 24 sums at once (no in-place writes: a traced graph makes them
+            # scatters over generated indices, 6 % of its batched time).
+            posed = torch.mm(rotated.reshape(-1, NUM_JOINTS), self.chain_t).view(rotated.shape) + (
+                self.rest_joints_t[..., :1] - rotated[..., :1])
             offsets = posed - torch.einsum("bjrc,sjc->bsrj", G24, self.rest_joints)
             # The shape solve reads the blended rotations and correctives only at its points.
             Ms = self._blend(Gp, self.shape_weights_t)                                    # [B, 3, 3, n]
