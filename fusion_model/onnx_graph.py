@@ -75,13 +75,17 @@ def model_digest(model) -> str:
     return h.hexdigest()[:16]
 
 
-def export_onnx(model, path: str | Path, *, example_views: int = 2) -> Path:
+def export_onnx(model, path: str | Path, *, example_views: int = 2, frame_views: int | None = None) -> Path:
     """Write ``model``'s per-frame fusion as ``path`` (``.onnx``) and ``path.json`` (sidecar).
 
     Args:
         model: a :class:`~fusion_model.FusionModel` with the fit network, float32.
         path: output file; ``.onnx`` is added when missing.
         example_views: views of the example input used to trace (any count runs afterwards).
+        frame_views: instead, a graph for exactly one frame of this many views (fixed shapes,
+            the sidecar's ``fixed_shape``): the exporter folds all its shape arithmetic, about a
+            third of the nodes, which at batch 1 is most of the time (the live path; also what a
+            TensorRT engine wants).
 
     Returns:
         The ``.onnx`` path written.
@@ -91,7 +95,7 @@ def export_onnx(model, path: str | Path, *, example_views: int = 2) -> Path:
         path = path.with_name(path.name + ".onnx")
     path.parent.mkdir(parents=True, exist_ok=True)
     graph = FusionGraph(model.eval()).eval()
-    B, V, N = 2, int(example_views), model.num_points
+    (B, V), N = ((1, int(frame_views)) if frame_views else (2, int(example_views))), model.num_points
     from fusion_model.evaluate import benchmark_batch
 
     ex = benchmark_batch(model, views=V, frames=B, seed=0)
@@ -99,9 +103,12 @@ def export_onnx(model, path: str | Path, *, example_views: int = 2) -> Path:
     points = torch.matmul(model.subsample(ex.points).float(), R.transpose(-1, -2)) + t[:, :, None]
     mask = torch.ones(B, V, dtype=torch.bool)
     outputs = OUTPUTS
-    axes = {name: {0: "batch", 1: "views"} for name in INPUTS}
-    axes.update({name: {0: "batch"} for name in outputs})
-    axes["view_weights"] = {0: "batch", 1: "views"}
+    if frame_views:
+        axes = None
+    else:
+        axes = {name: {0: "batch", 1: "views"} for name in INPUTS}
+        axes.update({name: {0: "batch"} for name in outputs})
+        axes["view_weights"] = {0: "batch", 1: "views"}
     with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
         # Tracing warns about every shape check it folds into the graph: they hold for any batch
         # and view count (the parity test runs other counts).
@@ -114,6 +121,7 @@ def export_onnx(model, path: str | Path, *, example_views: int = 2) -> Path:
         "body": {"kind": model.body.kind, "fingerprint": model.body.fingerprint,
                  "num_vertices": model.body.num_vertices, "num_betas": model.net.config.num_betas},
         "num_points": N, "inputs": list(INPUTS), "outputs": list(outputs),
+        "fixed_shape": [B, V] if frame_views else None,
         "network": asdict(model.net.config), "torch": torch.__version__,
     }
     path.with_name(path.name + ".json").write_text(json.dumps(sidecar, indent=2))
@@ -137,30 +145,44 @@ class OnnxFusion:
         model: the torch model the graph was exported from (checked by digest).
         path: the ``.onnx`` file (its ``.json`` sidecar beside it).
         threads: ONNX Runtime intra-op threads (``None``: torch's current thread count).
+        frame_graphs: run single frames on a fixed-shape graph for their view count
+            (:func:`cached_export` with ``frame_views``, exported on first use or by
+            :meth:`prepare`), the rest on ``path``.
     """
 
-    def __init__(self, model, path: str | Path, threads: int | None = None) -> None:
+    def __init__(self, model, path: str | Path, threads: int | None = None, *, frame_graphs: bool = False) -> None:
+        self.model, self.path = model, Path(path)
+        self._threads = int(threads or torch.get_num_threads())
+        self._session, self._meta = self._open(self.path)
+        self._frame_graphs = frame_graphs
+        self._frames: dict[int, object] = {}
+        self.runtime = "onnxruntime"
+
+    def _open(self, path: Path):
+        """An ONNX Runtime session on ``path`` and its sidecar, checked against the model."""
         ort = _onnxruntime()
-        path = Path(path)
         side = path.with_name(path.name + ".json")
         if not side.exists():
             raise FileNotFoundError(f"{side}: no sidecar next to the ONNX graph (export it with 'mvfuse model export --onnx')")
         meta = json.loads(side.read_text())
         if meta.get("format") != FORMAT:
             raise ValueError(f"{side}: format {meta.get('format')!r}, expected {FORMAT!r}")
-        if meta["body"]["fingerprint"] != model.body.fingerprint:
+        if meta["body"]["fingerprint"] != self.model.body.fingerprint:
             raise ValueError(f"{side}: body.fingerprint {meta['body']['fingerprint'][:12]}... differs from the "
-                             f"loaded body's {model.body.fingerprint[:12]}...: the graph was exported for another body")
-        if meta.get("model_digest") != model_digest(model):
+                             f"loaded body's {self.model.body.fingerprint[:12]}...: the graph was exported for another body")
+        if meta.get("model_digest") != model_digest(self.model):
             raise ValueError(f"{side}: model_digest {meta.get('model_digest')!r} is not this checkpoint's "
-                             f"({model_digest(model)!r}): re-export it")
+                             f"({model_digest(self.model)!r}): re-export it")
         opts = ort.SessionOptions()
-        opts.intra_op_num_threads = int(threads or torch.get_num_threads())
+        opts.intra_op_num_threads = self._threads
         opts.inter_op_num_threads = 1
-        self.model, self.path = model, path
-        self._session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-        self._meta = meta
-        self.runtime = "onnxruntime"
+        return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"]), meta
+
+    def prepare(self, views: int) -> None:
+        """Load (exporting on first use, a few seconds) the single-frame graph for ``views``
+        cameras now, so that the first live frame does not wait for it."""
+        if self._frame_graphs and views not in self._frames:
+            self._frames[views] = self._open(cached_export(self.model, frame_views=views))[0]
 
     def __getattr__(self, name: str):
         # Only reached for attributes this wrapper lacks: the torch model's. Not before the model
@@ -199,7 +221,14 @@ class OnnxFusion:
         pts = pts.masked_fill(~mask[..., None, None], 0.0)
         feed = {"points_cam": pts.contiguous().numpy(), "cam_R": R.contiguous().numpy(),
                 "cam_t": t.contiguous().numpy(), "mask": mask.numpy()}
-        out = [torch.from_numpy(np.asarray(a)) for a in self._session.run(None, feed)]
+        fixed = self._meta.get("fixed_shape")
+        if fixed is not None and [B, V] != fixed:
+            raise ValueError(f"{self.path}: a graph for exactly {fixed[0]} frame of {fixed[1]} views "
+                             f"(fixed_shape in its sidecar), got {B} frames of {V} views")
+        if B == 1 and self._frame_graphs:
+            self.prepare(V)
+        session = self._frames[V] if B == 1 and self._frame_graphs else self._session
+        out = [torch.from_numpy(np.asarray(a)) for a in session.run(None, feed)]
         joints, go, bp, betas, transl, weights = out
         verts = self.model.body(go, bp, betas, transl).vertices if return_vertices else None
         return FusedBody(go, bp, betas, transl, weights, joints, verts)
@@ -230,27 +259,32 @@ def graph_code_digest() -> str:
     return h.hexdigest()[:16]
 
 
-def cached_export(model, cache_dir: str | Path | None = None) -> Path:
+def cached_export(model, cache_dir: str | Path | None = None, *, frame_views: int | None = None) -> Path:
     """The ONNX export of ``model`` in the cache (``~/.cache/mvfuse/onnx`` or
     ``$MVFUSE_CACHE/onnx``), written on first use (a few seconds); named by the weights
     (:func:`model_digest`) and the code (:func:`graph_code_digest`), so that an upgrade of this
-    package re-exports instead of running the graph the previous code traced."""
+    package re-exports instead of running the graph the previous code traced. ``frame_views``:
+    the single-frame graph for that many views (:func:`export_onnx`)."""
     root = Path(cache_dir) if cache_dir else Path(os.environ.get("MVFUSE_CACHE", Path.home() / ".cache" / "mvfuse")) / "onnx"
-    path = root / f"fusion-{model_digest(model)}-{graph_code_digest()}.onnx"
+    shape = f"-frame{int(frame_views)}" if frame_views else ""
+    path = root / f"fusion-{model_digest(model)}-{graph_code_digest()}{shape}.onnx"
     if not (path.exists() and path.with_name(path.name + ".json").exists()):
-        export_onnx(model, path)
+        export_onnx(model, path, frame_views=frame_views)
     return path
 
 
 def with_runtime(model, runtime: str = "torch", *, onnx: str | Path | None = None, threads: int | None = None):
     """``model`` itself (``"torch"``) or wrapped to run on ONNX Runtime (``"onnxruntime"``: the
-    graph ``onnx`` if given, else the cached export, :func:`cached_export`)."""
+    graph ``onnx`` if given, else the cached exports, :func:`cached_export`: the batched graph
+    and, for single frames, the fixed-shape one for their view count)."""
     if runtime == "torch":
         return model
     if runtime != "onnxruntime":
         raise ValueError(f"runtime: expected 'torch' or 'onnxruntime', got {runtime!r}")
     _onnxruntime()
-    return OnnxFusion(model, onnx if onnx is not None else cached_export(model), threads=threads)
+    if onnx is not None:
+        return OnnxFusion(model, onnx, threads=threads)
+    return OnnxFusion(model, cached_export(model), threads=threads, frame_graphs=True)
 
 
 __all__ = ["FusionGraph", "OnnxFusion", "export_onnx", "cached_export", "with_runtime", "model_digest",

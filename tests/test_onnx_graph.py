@@ -149,3 +149,26 @@ def test_cache_holds_one_export_per_weights_and_code(model, monkeypatch, tmp_pat
     other = onnx_graph.cached_export(model, tmp_path)
     assert other != first and other.exists() and other.with_name(other.name + ".json").exists()
     assert onnx_graph.model_digest(model) in first.name and onnx_graph.model_digest(model) in other.name
+
+
+def test_single_frames_run_on_a_fixed_shape_graph(model, graph, monkeypatch, tmp_path):
+    # The live path: one frame of V views on a graph traced for exactly that (its shape arithmetic
+    # folded), same outputs as torch, masked views too; a fixed graph refuses other shapes.
+    monkeypatch.setenv("MVFUSE_CACHE", str(tmp_path))
+    engine = OnnxFusion(model, graph, threads=1, frame_graphs=True)
+    engine.prepare(3)
+    frame = tmp_path / "onnx" / next(p.name for p in (tmp_path / "onnx").glob("*-frame3.onnx"))
+    assert json.loads(frame.with_name(frame.name + ".json").read_text())["fixed_shape"] == [1, 3]
+    assert len(onnx.load(str(frame)).graph.node) < 0.8 * len(onnx.load(str(graph)).graph.node)
+    b = benchmark_batch(model, views=3, frames=4, seed=21)
+    cam = _camera_frame(b)
+    for k, mask in enumerate([torch.ones(3, dtype=torch.bool), torch.tensor([True, False, True])]):
+        got = engine.fuse(cam[k], b.R[k], b.t[k], mask)
+        with torch.inference_mode():
+            want = model.fuse(cam[k], b.R[k], b.t[k], mask)
+        assert float((got.joints - want.joints).abs().max()) <= 1e-4
+        assert float((got.view_weights - want.view_weights).abs().max()) <= 1e-4
+    assert set(engine._frames) == {3}
+    fixed = OnnxFusion(model, frame, threads=1)
+    with pytest.raises(ValueError, match="fixed_shape"):
+        fixed.fuse(cam[:2], b.R[:2], b.t[:2])

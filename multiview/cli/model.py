@@ -13,10 +13,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "mvfuse model export --onnx fusion.onnx")
     msub = p.add_subparsers(dest="model_command", metavar="{export}")
     e = add_subcommand(msub, "export", "write the per-frame fusion as one ONNX graph (+ a JSON sidecar)",
-                       "mvfuse model export --onnx fusion.onnx")
+                       "mvfuse model export --onnx fusion.onnx   # or --frame-views 2 for the live path")
     e.add_argument("--onnx", required=True, metavar="FILE",
                    help="output graph (.onnx added when missing); FILE.json beside it records the body "
                         "fingerprint, sizes and opset (docs/fusion_model.md, 'One graph')")
+    e.add_argument("--frame-views", type=int, metavar="V",
+                   help="a graph for exactly one frame of V views (fixed shapes: about 2x faster at batch 1 "
+                        "on ONNX Runtime, what a TensorRT engine wants); default: any batch and view count")
     e.add_argument("--model", default="default", help="checkpoint (default: the shipped weights)")
     e.add_argument("--body", help="body model file the checkpoint was trained for (default: the stand-in)")
     e.add_argument("--json", action="store_true", help="print the sidecar as JSON")
@@ -28,7 +31,9 @@ def _export(args: argparse.Namespace) -> int:
     from fusion_model.onnx_graph import export_onnx
 
     model = load_fusion_model(args.model, body=args.body)
-    path = export_onnx(model, args.onnx)
+    if args.frame_views is not None and args.frame_views < 1:
+        raise SystemExit(f"--frame-views: expected a view count of at least 1, got {args.frame_views}")
+    path = export_onnx(model, args.onnx, frame_views=args.frame_views)
     sidecar = json.loads(path.with_name(path.name + ".json").read_text())
     if args.json:
         print(json.dumps({"result": str(path), **sidecar}))

@@ -126,4 +126,7 @@ class PipelineEngine:
     def fuse_fn(self, rig: "Rig") -> FuseFn:
         from multiview.pipeline import FusionPipeline
 
+        prepare = getattr(self.fusion, "prepare", None)      # ONNX Runtime: the single-frame graph, now
+        if prepare is not None:
+            prepare(len(rig.names))
         return pipeline_fuse(FusionPipeline(rig, self.fusion, self.bridge))
