@@ -100,7 +100,8 @@ def test_live_calibration_then_fusion(walking_capture, tmp_path):
     assert max(e["relative_rotation_deg"].values()) < 1.0, e
     assert max(e["center_m"].values()) < 0.03, e
     assert abs(e["scale"] - 1) < 0.05, e
-    assert e["gravity_deg"] < 3.0, e  # 2.2 deg: the person calibration's known gravity miss (docs/calibration.md)
+    # 1.05 deg measured (the offline calibration of the same walk: 1.1; the torso-axis rule before: 2.2).
+    assert e["gravity_deg"] < 1.5, e
     # The stream: single-view bodies from camera 0 before, fused bodies after the switch.
     with_people = [r for r in got if r.message.people]
     before = [r for r in with_people if r.recv_time < switched[0]]
