@@ -92,10 +92,11 @@ def _svd_nearest_rotation(M: torch.Tensor) -> torch.Tensor:
     return U @ Vh
 
 
-_SVD_MATRICES = 256
-"""Up to this many matrices per call :func:`nearest_rotation` takes the SVD eagerly, above it the
-iteration (torch 2.13 on this project's 2-core machine, near-rotation inputs, one thread: 0.17
-against 0.57 ms for 22 matrices, 0.61 against 0.72 for 176; 30 against 13 ms for 11,264)."""
+_SVD_MATRICES = 128
+"""Up to this many matrices per call :func:`nearest_rotation` takes the SVD eagerly (in double),
+above it the iteration (torch 2.13 on this project's 2-core machine, near-rotation inputs, one
+thread: 0.19 against 0.42 ms for 22 matrices, 0.25 against 0.46 for 44, 0.57 against 0.55 for
+132; 30 against 13 ms for 11,264)."""
 
 
 def nearest_rotation(M: torch.Tensor, iterations: int = 5) -> torch.Tensor:
@@ -107,13 +108,16 @@ def nearest_rotation(M: torch.Tensor, iterations: int = 5) -> torch.Tensor:
     up to a condition number of about 100 (measured; the unscaled iteration needed 6 for 10, and
     a noisy view's worst part fits reach 6), in about 100 elementwise ops, against a batched SVD
     that is a few ops but slower per matrix, and absent from ONNX. So eagerly a few matrices
-    (up to :data:`_SVD_MATRICES`: one frame's fits) take the SVD with the sign fix, and so do
-    matrices that are not near a rotation (``det <= 0``: a reflection, a degenerate or zero
-    matrix; or not converged); in an export the latter take the Gram-Schmidt rotation of their
-    first two columns, a rotation but not the nearest one.
+    (up to :data:`_SVD_MATRICES`: one frame's fits of up to five views) take the SVD with the
+    sign fix, and so do matrices that are not near a rotation (``det <= 0``: a reflection, a
+    degenerate or zero matrix; or not converged); in an export the latter take the Gram-Schmidt
+    rotation of their first two columns, a rotation but not the nearest one.
     """
     if not exporting() and M.numel() <= 9 * _SVD_MATRICES:      # (a size test would fix an export's batch)
-        return _svd_nearest_rotation(M)
+        # In double: LAPACK's float32 SVD is ten times less exact than the float32 iteration
+        # (1.5e-6 against 1.4e-7 on the fits' matrices), and the two paths must agree (a live
+        # frame fuses as its batch does).
+        return _svd_nearest_rotation(M.double()).to(M.dtype)
     return _polar_newton(M, iterations)
 
 
