@@ -216,11 +216,13 @@ class Trainer:
         else:
             dev = cfg.device
         self.device = torch.device(dev)
+        self.owns_group = False
         if self.world > 1:
             import torch.distributed as dist
 
             if not dist.is_initialized():
                 dist.init_process_group("nccl" if self.device.type == "cuda" else "gloo")
+                self.owns_group = True
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
         if cfg.frame not in ("world", "camera"):
@@ -554,6 +556,13 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, progress:
 
         final = load_fusion_model(trainer.out / "model", body=trainer.body_model)
         save_checkpoint(export, final)
+    if trainer.owns_group:
+        import torch.distributed as dist
+
+        # Every rank done before any tears the group down: a process that exits with Gloo's
+        # threads still running (or mid-transfer to another rank) can abort at interpreter exit.
+        dist.barrier()
+        dist.destroy_process_group()
     return val
 
 

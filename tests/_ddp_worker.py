@@ -26,6 +26,10 @@ def main(out: str) -> None:
     dist.all_gather_object(ranks, mine)
     if trainer.rank == 0:
         (Path(out) / "ranks.json").write_text(json.dumps(ranks))
+    # Both ranks past the gather before either tears the group down (a rank that destroyed it
+    # while the other's transfer was in flight aborted once in a full suite run: "terminate
+    # called without an active exception").
+    dist.barrier()
     dist.destroy_process_group()
 
 
