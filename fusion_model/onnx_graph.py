@@ -84,8 +84,8 @@ def export_onnx(model, path: str | Path, *, example_views: int = 2, frame_views:
         example_views: views of the example input used to trace (any count runs afterwards).
         frame_views: instead, a graph for exactly one frame of this many views (fixed shapes,
             the sidecar's ``fixed_shape``): the exporter folds all its shape arithmetic, about a
-            third of the nodes, which at batch 1 is most of the time (the live path; also what a
-            TensorRT engine wants).
+            fifth of the nodes (5,224 -> 4,134), and ONNX Runtime then runs a frame about 1.7x
+            faster (the live path; also what a TensorRT engine wants).
 
     Returns:
         The ``.onnx`` path written.
@@ -217,17 +217,18 @@ class OnnxFusion:
         mask = torch.ones(B, V, dtype=torch.bool) if mask is None else mask.bool()   # shape checked above
         if not bool(mask.any(1).all()):
             raise ValueError("view mask: every row needs at least one available view")
-        # Masked views may hold anything; the graph masks them, but NaN must not reach it.
-        pts = pts.masked_fill(~mask[..., None, None], 0.0)
-        feed = {"points_cam": pts.contiguous().numpy(), "cam_R": R.contiguous().numpy(),
-                "cam_t": t.contiguous().numpy(), "mask": mask.numpy()}
         fixed = self._meta.get("fixed_shape")
         if fixed is not None and [B, V] != fixed:
             raise ValueError(f"{self.path}: a graph for exactly {fixed[0]} frame of {fixed[1]} views "
                              f"(fixed_shape in its sidecar), got {B} frames of {V} views")
+        session = self._session
         if B == 1 and self._frame_graphs:
             self.prepare(V)
-        session = self._frames[V] if B == 1 and self._frame_graphs else self._session
+            session = self._frames[V]
+        # Masked views may hold anything; the graph masks them, but NaN must not reach it.
+        pts = pts.masked_fill(~mask[..., None, None], 0.0)
+        feed = {"points_cam": pts.contiguous().numpy(), "cam_R": R.contiguous().numpy(),
+                "cam_t": t.contiguous().numpy(), "mask": mask.numpy()}
         out = [torch.from_numpy(np.asarray(a)) for a in session.run(None, feed)]
         joints, go, bp, betas, transl, weights = out
         verts = self.model.body(go, bp, betas, transl).vertices if return_vertices else None

@@ -18,7 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="output graph (.onnx added when missing); FILE.json beside it records the body "
                         "fingerprint, sizes and opset (docs/fusion_model.md, 'One graph')")
     e.add_argument("--frame-views", type=int, metavar="V",
-                   help="a graph for exactly one frame of V views (fixed shapes: about 2x faster at batch 1 "
+                   help="a graph for exactly one frame of V views (fixed shapes: about 1.7x faster at batch 1 "
                         "on ONNX Runtime, what a TensorRT engine wants); default: any batch and view count")
     e.add_argument("--model", default="default", help="checkpoint (default: the shipped weights)")
     e.add_argument("--body", help="body model file the checkpoint was trained for (default: the stand-in)")
