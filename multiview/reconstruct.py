@@ -180,9 +180,9 @@ class Models:
 def load_models(capture: Capture, *, body: str | Path | None = None, model: str | Path = DEFAULT,
                 mhr_mapping: str | Path | None = None, mhr_mesh: str | Path | None = None,
                 runtime: str = "torch") -> Models:
-    """Body model, fusion weights (run by ``runtime``: ``fusion_model.onnx_graph.with_runtime``) and
+    """Body model, fusion weights (run by ``runtime``: ``fusion_model.graph_runtime.with_runtime``) and
     the topology bridge the capture's predictions need."""
-    from fusion_model.onnx_graph import with_runtime
+    from fusion_model.graph_runtime import with_runtime
 
     fusion = with_runtime(load_fusion_model(model, body), runtime)
     bm = fusion.body

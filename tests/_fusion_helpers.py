@@ -63,3 +63,24 @@ def run_cli(*argv: str) -> tuple[int, str]:
     with contextlib.redirect_stdout(out):
         rc = main(list(argv))
     return rc, out.getvalue()
+
+
+CMU = SHARED / "motion" / "cmu_amp"
+
+
+def real_motion_batch(model, clip: str = "cartwheel", step: int = 10, frames: int = 24, seed: int = 3):
+    """Every ``step``-th frame of a real CMU clip (``../shared/motion/cmu_amp``, evaluation only),
+    fitted to ``model``'s body, seen by 2 cameras with SAM 3D Body-level errors."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from fusion_model.evaluate import motion_batch
+    from fusion_model.motion import fit_motion, read_amp
+    from fusion_model.synth.errors import DEFAULT_ERRORS
+
+    src = read_amp(CMU / f"{clip}.npz")
+    src = replace(src, positions=src.positions[::step][:frames])
+    fit = fit_motion(src, model.body)
+    motion = SimpleNamespace(global_orient=fit.global_orient, body_pose=fit.body_pose, betas=fit.betas,
+                             transl=fit.transl, fps=src.fps / step, name=clip)
+    return motion_batch(model, motion, 2, seed=seed, errors=DEFAULT_ERRORS)

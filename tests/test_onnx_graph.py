@@ -3,8 +3,6 @@ output (issue 16, item 1): procedural and real motion with SAM 3D Body-level err
 and view count, masked views; standard operators only; the sidecar guards the body and weights."""
 
 import json
-from dataclasses import replace
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -14,12 +12,12 @@ pytest.importorskip("onnxruntime")
 onnx = pytest.importorskip("onnx")
 
 from fusion_model import load_fusion_model  # noqa: E402
-from fusion_model.evaluate import benchmark_batch, motion_batch  # noqa: E402
-from fusion_model.onnx_graph import OPSET, OnnxFusion, export_onnx, with_runtime  # noqa: E402
+from fusion_model.evaluate import benchmark_batch  # noqa: E402
+from fusion_model.graph_runtime import with_runtime  # noqa: E402
+from fusion_model.onnx_graph import OPSET, OnnxFusion, export_onnx  # noqa: E402
 
-from _fusion_helpers import SHARED  # noqa: E402
+from _fusion_helpers import CMU, real_motion_batch  # noqa: E402
 
-CMU = SHARED / "motion" / "cmu_amp"
 
 
 @pytest.fixture(scope="module")
@@ -66,15 +64,7 @@ def test_graph_matches_torch_on_procedural_motion(model, engine, views, frames):
 
 @pytest.mark.skipif(not (CMU / "cartwheel.npz").exists(), reason="../shared/motion/cmu_amp (real CMU clips) absent")
 def test_graph_matches_torch_on_real_motion(model, engine):
-    from fusion_model.motion import fit_motion, read_amp
-    from fusion_model.synth.errors import DEFAULT_ERRORS
-
-    src = read_amp(CMU / "cartwheel.npz")
-    src = replace(src, positions=src.positions[::10][:24])
-    fit = fit_motion(src, model.body)
-    motion = SimpleNamespace(global_orient=fit.global_orient, body_pose=fit.body_pose, betas=fit.betas,
-                             transl=fit.transl, fps=src.fps / 10, name="cartwheel")
-    b = motion_batch(model, motion, 2, seed=3, errors=DEFAULT_ERRORS)
+    b = real_motion_batch(model, "cartwheel", step=10, frames=24, seed=3)
     _assert_parity(model, engine, b, b.mask)
 
 
@@ -123,7 +113,7 @@ def test_with_runtime_names_the_choices(model, engine):
     assert engine.eval() is engine and engine.body is model.body
     with pytest.raises(AttributeError):
         OnnxFusion.__new__(OnnxFusion).body          # no model yet: an error, not a recursion
-    with pytest.raises(ValueError, match="'torch' or 'onnxruntime'"):
+    with pytest.raises(ValueError, match="'torch', 'onnxruntime', 'aoti'"):
         with_runtime(model, "tensorrt")
 
 
@@ -140,15 +130,16 @@ def test_single_frame_call_as_the_live_path(model, engine):
 
 def test_cache_holds_one_export_per_weights_and_code(model, monkeypatch, tmp_path):
     # A graph traced by other code (an upgrade) is another file, not the stale one reused.
-    import fusion_model.onnx_graph as onnx_graph
+    import fusion_model.graph_runtime as graph_runtime
+    from fusion_model.onnx_graph import cached_export
 
-    first = onnx_graph.cached_export(model, tmp_path)
+    first = cached_export(model, tmp_path)
     stamp = first.stat().st_mtime_ns
-    assert onnx_graph.cached_export(model, tmp_path) == first and first.stat().st_mtime_ns == stamp
-    monkeypatch.setattr(onnx_graph, "graph_code_digest", lambda: "0123456789abcdef")
-    other = onnx_graph.cached_export(model, tmp_path)
+    assert cached_export(model, tmp_path) == first and first.stat().st_mtime_ns == stamp
+    monkeypatch.setattr(graph_runtime, "graph_code_digest", lambda: "0123456789abcdef")
+    other = cached_export(model, tmp_path)
     assert other != first and other.exists() and other.with_name(other.name + ".json").exists()
-    assert onnx_graph.model_digest(model) in first.name and onnx_graph.model_digest(model) in other.name
+    assert graph_runtime.model_digest(model) in first.name and graph_runtime.model_digest(model) in other.name
 
 
 def test_single_frames_run_on_a_fixed_shape_graph(model, graph, monkeypatch, tmp_path):

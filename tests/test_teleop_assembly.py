@@ -53,7 +53,7 @@ def test_unknown_names_say_what_is_registered():
         registry.register_estimator("replay", lambda *a: None)
     with pytest.raises(ValueError, match="without ':'"):
         registry.register_source("a:b", lambda *a: None)
-    with pytest.raises(ValueError, match="fusion runtime must be 'torch' or 'onnxruntime'"):
+    with pytest.raises(ValueError, match="fusion runtime: expected one of 'torch', 'onnxruntime', 'aoti'"):
         FusionConfig(runtime="tensorrt")
 
 

@@ -6,8 +6,11 @@ Measured in one run on the shipped (or given) checkpoint, 2 views:
   MHR-sized synthetic triangles) + camera -> canonical frame (through the world rotation) +
   network + root rays + FK joints (``FusionModel.fuse``);
 * batched offline throughput (frames/s) on all threads;
-* either for torch eager or the exported graph on ONNX Runtime (:mod:`fusion_model.onnx_graph`),
-  or both in turn (``--runtime both``);
+* for torch eager, the exported graph on ONNX Runtime (:mod:`fusion_model.onnx_graph`) or
+  single frames compiled by AOTInductor (:mod:`fusion_model.aoti_graph`; its batches run in
+  torch), one of them, torch and ONNX Runtime in turn (``--runtime both``) or all three
+  (``--runtime all``); the AOTInductor package is compiled (or loaded from the cache) before
+  the timing;
 * the torch path's parts at batch 1 on one thread: both views' closed-form fits
   (``torch_surface_fit_ms_p50``) and the view fusion + network on them (``torch_network_ms_p50``);
   always measured in torch, whichever ``--runtime``, hence the prefix even when the other keys
@@ -30,16 +33,17 @@ from multiview.cli import add_subcommand
 
 def run(model_path: str = "default", repeats: int = 300, batch: int = 4096, fit_frames: int = 32,
         fit_steps: int = 300, n_threads: int | None = None, runtime: str = "torch") -> dict[str, object]:
-    """The measurements (module doc) for ``runtime`` ``"torch"``, ``"onnxruntime"`` or ``"both"``
-    (for ``"both"`` each runtime's keys prefixed with its name, measured in turn in this one run;
-    the torch path's parts are ``torch_``-prefixed always)."""
+    """The measurements (module doc) for ``runtime`` ``"torch"``, ``"onnxruntime"``, ``"aoti"``,
+    ``"both"`` (torch and ONNX Runtime) or ``"all"`` (with several, each runtime's keys prefixed
+    with its name, measured in turn in this one run, and ``R_over_torch_batch1`` /
+    ``R_over_torch_batched`` the speedups; the torch path's parts are ``torch_``-prefixed always)."""
     from fusion_model import load_fusion_model
     from fusion_model.evaluate import benchmark_batch, run_iterative
-    from fusion_model.onnx_graph import with_runtime
+    from fusion_model.graph_runtime import with_runtime
     from multiview.bench.bridge import synthetic_bridge
 
     model = load_fusion_model(model_path)
-    runtimes = ["torch", "onnxruntime"] if runtime == "both" else [runtime]
+    runtimes = {"both": ["torch", "onnxruntime"], "all": ["torch", "onnxruntime", "aoti"]}.get(runtime, [runtime])
     data = benchmark_batch(model, views=2, frames=max(batch, fit_frames), seed=12345)
     bridge = synthetic_bridge(num_target=model.body.num_vertices).subset(model.indices.numpy())
     rng = np.random.default_rng(0)
@@ -53,6 +57,8 @@ def run(model_path: str = "default", repeats: int = 300, batch: int = 4096, fit_
         key = (lambda k: f"{name}_{k}") if len(runtimes) > 1 else (lambda k: k)
         with threads(1):
             engine = with_runtime(model, name, threads=1)
+            if name != "torch":
+                engine.prepare(2)          # the single-frame graph built or loaded before the timing
 
         def one_frame(engine=engine) -> object:
             bridged = bridge(mhr[0])                                  # [2, N, 3]
@@ -83,9 +89,9 @@ def run(model_path: str = "default", repeats: int = 300, batch: int = 4096, fit_
             net_ms = time_call(lambda: model.net(fits, mask, model.body.joints), repeats, warmup=20)
         out["torch_surface_fit_ms_p50"] = float(np.percentile(fit_ms, 50))
         out["torch_network_ms_p50"] = float(np.percentile(net_ms, 50))
-    if len(runtimes) > 1:
-        out["onnxruntime_over_torch_batch1"] = out["torch_ms_per_frame_p50"] / out["onnxruntime_ms_per_frame_p50"]
-        out["onnxruntime_over_torch_batched"] = out["onnxruntime_frames_per_s_batched"] / out["torch_frames_per_s_batched"]
+    for name in runtimes[1:]:
+        out[f"{name}_over_torch_batch1"] = out["torch_ms_per_frame_p50"] / out[f"{name}_ms_per_frame_p50"]
+        out[f"{name}_over_torch_batched"] = out[f"{name}_frames_per_s_batched"] / out["torch_frames_per_s_batched"]
     fps = out[f"{runtimes[0]}_frames_per_s_batched" if len(runtimes) > 1 else "frames_per_s_batched"]
     with threads(n_threads):                            # fitting needs autograd
         fit = _slice(data.select_views([0, 1]), fit_frames)
@@ -118,9 +124,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--repeats", type=int, default=300, help="timed batch-1 calls")
     p.add_argument("--batch", type=int, default=4096, help="frames per batched call")
     p.add_argument("--threads", type=int, default=None, help="threads for the batched runs (default: all cores)")
-    p.add_argument("--runtime", choices=["torch", "onnxruntime", "both"], default="torch",
+    p.add_argument("--runtime", choices=["torch", "onnxruntime", "aoti", "both", "all"], default="torch",
                    help="engine for the fusion: torch eager, the exported ONNX graph on ONNX Runtime "
-                        "(pip install 'mvfuse[onnx]'), or both side by side in this run")
+                        "(pip install 'mvfuse[onnx]'), single frames compiled by AOTInductor (aoti: "
+                        "about 1.5 min to compile on first use), torch and ONNX Runtime side by side "
+                        "in this run (both), or all three")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_main)
 

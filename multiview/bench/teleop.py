@@ -29,7 +29,7 @@ from pathlib import Path
 import torch
 
 from multiview.bench import percentiles, threads
-from multiview.cli import add_subcommand
+from multiview.cli import add_runtime_argument, add_subcommand
 
 TARGET_P99_MS = 5.0
 
@@ -39,15 +39,18 @@ def _rss_mb() -> float:
         return int(fh.read().split()[1]) * resource.getpagesize() / 2**20
 
 
-def _pipeline(capture, model: str, body: str | None):  # noqa: ANN001, ANN202
+def _pipeline(capture, model: str, body: str | None, runtime: str):  # noqa: ANN001, ANN202
     from multiview.pipeline import FusionPipeline
     from multiview.reconstruct import load_models
 
-    m = load_models(capture, body=body, model=model)
+    m = load_models(capture, body=body, model=model, runtime=runtime)
+    prepare = getattr(m.fusion, "prepare", None)         # a compiled runtime's single-frame graph, before the timing
+    if prepare is not None:
+        prepare(len(capture.camera_names))
     return FusionPipeline(capture.rig, m.fusion, m.bridge)
 
 
-def synchronous(capture, model: str, body: str | None, repeats: int = 3) -> dict[str, object]:  # noqa: ANN001
+def synchronous(capture, model: str, body: str | None, repeats: int = 3, runtime: str = "torch") -> dict[str, object]:  # noqa: ANN001
     """Per frame set: sync + fuse + filter + one publish, in one thread (see module doc)."""
     from multiview.teleop.filters import LiveFilter
     from multiview.teleop.fuse import pipeline_fuse
@@ -58,7 +61,7 @@ def synchronous(capture, model: str, body: str | None, repeats: int = 3) -> dict
     names = capture.camera_names
     tracks = [capture.tracks[n] for n in names]
     T = min(t.num_frames for t in tracks)
-    fuse = pipeline_fuse(_pipeline(capture, model, body))
+    fuse = pipeline_fuse(_pipeline(capture, model, body, runtime))
     stages: dict[str, list[float]] = {k: [] for k in ("sync", "fuse", "filter", "publish", "added")}
     buf = PoseBuffer()
     pub = StreamPublisher(buf, "tcp://127.0.0.1:*", camera_names=tuple(names))
@@ -109,7 +112,8 @@ def synchronous(capture, model: str, body: str | None, repeats: int = 3) -> dict
     return out
 
 
-def live(capture, model: str, body: str | None, duration_s: float, rate_hz: float = 50.0) -> dict[str, object]:  # noqa: ANN001
+def live(capture, model: str, body: str | None, duration_s: float, rate_hz: float = 50.0,  # noqa: ANN001
+         runtime: str = "torch") -> dict[str, object]:
     """The threaded runtime on two replay sources at their real pace (see module doc)."""
     from multiview.teleop.estimator import ReplayEstimator
     from multiview.teleop.fuse import pipeline_fuse
@@ -119,7 +123,7 @@ def live(capture, model: str, body: str | None, duration_s: float, rate_hz: floa
     from multiview.teleop.subscriber import StreamSubscriber
 
     names = capture.camera_names
-    fuse = pipeline_fuse(_pipeline(capture, model, body))
+    fuse = pipeline_fuse(_pipeline(capture, model, body, runtime))
     pub = StreamPublisher(PoseBuffer(), "tcp://127.0.0.1:*", rate_hz=rate_hz, camera_names=tuple(names))
     rt = TeleopRuntime(capture_sources(capture, loop=True), ReplayEstimator.from_capture(capture), fuse, pub)
     sub = StreamSubscriber(pub.endpoint)
@@ -174,7 +178,7 @@ def live(capture, model: str, body: str | None, duration_s: float, rate_hz: floa
 
 
 def run(capture_dir: str | None, model: str, body: str | None, duration_s: float, frames: int,
-        n_threads: int) -> dict[str, object]:
+        n_threads: int, runtime: str = "torch") -> dict[str, object]:
     from multiview.capture import read_capture
 
     generated = capture_dir is None
@@ -188,12 +192,12 @@ def run(capture_dir: str | None, model: str, body: str | None, duration_s: float
         if capture.rig is None:
             raise ValueError(f"{capture_dir}: the capture has no rig; the benchmark needs a calibrated one")
         with threads(n_threads):
-            sync = synchronous(capture, model, body)
-            lv = live(capture, model, body, duration_s)
+            sync = synchronous(capture, model, body, runtime=runtime)
+            lv = live(capture, model, body, duration_s, runtime=runtime)
     p99 = sync["added_ms"]["p99"]  # type: ignore[index]
     return {
         "benchmark": "teleop", "capture": "synthetic" if generated else capture_dir,
-        "model": model, "threads": n_threads, "torch": torch.__version__, "cpu": platform.processor() or platform.machine(),
+        "model": model, "runtime": runtime, "threads": n_threads, "torch": torch.__version__, "cpu": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(), "target_added_p99_ms": TARGET_P99_MS, "meets_target": bool(p99 <= TARGET_P99_MS),
         "synchronous": sync, "live": lv,
     }
@@ -201,7 +205,8 @@ def run(capture_dir: str | None, model: str, body: str | None, duration_s: float
 
 def _table(r: dict) -> str:
     s, lv = r["synchronous"], r["live"]
-    lines = [f"teleop runtime, {lv['cameras']} cameras at 30 fps, model {r['model']}, {r['threads']} torch thread(s)",
+    lines = [f"teleop runtime, {lv['cameras']} cameras at 30 fps, model {r['model']} on {r['runtime']}, "
+             f"{r['threads']} torch thread(s)",
              "per frame set (synchronous)    p50 ms    p99 ms    max ms"]
     for k in ("sync", "fuse", "filter", "publish", "added"):
         v = s[f"{k}_ms"]
@@ -222,7 +227,7 @@ def _table(r: dict) -> str:
 def _main(args: argparse.Namespace) -> int:
     if args.duration <= 0 or args.frames < 30:
         raise ValueError(f"need --duration > 0 and --frames >= 30, got {args.duration}, {args.frames}")
-    report = run(args.capture, args.model, args.body, args.duration, args.frames, args.threads)
+    report = run(args.capture, args.model, args.body, args.duration, args.frames, args.threads, args.runtime)
     print(json.dumps(report) if args.json else _table(report))
     return 0
 
@@ -236,5 +241,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default="default", help="fusion weights (default: the shipped ones)")
     p.add_argument("--body", default=None, help="body model file of the weights (default: stand-in)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    add_runtime_argument(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_main)

@@ -85,10 +85,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def add_runtime_argument(p: argparse.ArgumentParser) -> None:
-    """``--runtime torch|onnxruntime``: the engine of the per-frame fusion (``fusion_model.onnx_graph``)."""
-    p.add_argument("--runtime", choices=("torch", "onnxruntime"), default="torch",
-                   help="fusion engine: torch eager (default) or the exported ONNX graph on ONNX Runtime "
-                        "(pip install 'mvfuse[onnx]'; exported to ~/.cache/mvfuse/onnx on first use)")
+    """``--runtime torch|onnxruntime|aoti``: the engine of the per-frame fusion (``fusion_model.runtimes``)."""
+    from fusion_model.runtimes import RUNTIMES
+
+    p.add_argument("--runtime", choices=RUNTIMES, default="torch",
+                   help="fusion engine: torch eager (default); the exported ONNX graph on ONNX Runtime "
+                        "(pip install 'mvfuse[onnx]'; exported to ~/.cache/mvfuse/onnx on first use); or "
+                        "aoti, single frames compiled to C++ by AOTInductor, batches in torch (needs g++; "
+                        "compiled once per camera count, about 1.5 min, into ~/.cache/mvfuse/aoti)")
 
 
 def add_subcommand(sub: argparse._SubParsersAction, name: str, help: str, example: str) -> argparse.ArgumentParser:

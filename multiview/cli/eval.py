@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.views < 1 or args.frames < 1:
         raise ValueError(f"--views and --frames must be >= 1 (got {args.views}, {args.frames})")
-    from fusion_model.onnx_graph import with_runtime
+    from fusion_model.graph_runtime import with_runtime
 
     model = with_runtime(load_fusion_model(args.model, body=args.body), args.runtime)
     clips = [load_motion_clip(p) for p in args.motion]

@@ -112,6 +112,13 @@ class LiveCalibration:
             missing = [n for n in camera_names if n not in intrinsics.names]
             if missing:
                 raise ValueError(f"the intrinsics rig has no camera {missing} (it has {intrinsics.names})")
+        prepare = getattr(engine, "prepare", None)
+        if prepare is not None:
+            # Both rigs' single-frame graphs before the live loop: the provisional one and the
+            # calibrated one (AOTInductor's torch.export, on the calibration thread, would set a
+            # process-wide flag under the live fusion, and first compiles take minutes).
+            prepare(1)
+            prepare(len(camera_names))
         self.engine = engine
         self.cameras = tuple(camera_names)
         self.topology = topology

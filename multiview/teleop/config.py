@@ -76,8 +76,9 @@ class FusionConfig:
     """The per-frame fusion.
 
     Attributes:
-        runtime: the fusion network's engine, ``"torch"`` (eager) or ``"onnxruntime"`` (the exported
-            ONNX graph, ``fusion_model.onnx_graph.with_runtime``; ``pip install 'mvfuse[onnx]'``).
+        runtime: the fusion's engine, one of ``fusion_model.runtimes.RUNTIMES``: ``"torch"`` (eager),
+            ``"onnxruntime"`` (the exported ONNX graph; ``pip install 'mvfuse[onnx]'``) or ``"aoti"``
+            (single frames compiled by AOTInductor); ``fusion_model.graph_runtime.with_runtime``.
         model: fusion weights (``"default"``: the shipped weights for the stand-in body).
         body: body model file the weights were trained for (``None``: the stand-in).
         mhr_mapping, mhr_mesh: MHR -> body bridge assets for MHR predictions (``None``: from
@@ -91,8 +92,9 @@ class FusionConfig:
     mhr_mesh: str | None = None
 
     def __post_init__(self) -> None:
-        if self.runtime not in ("torch", "onnxruntime"):
-            raise ValueError(f"fusion runtime must be 'torch' or 'onnxruntime', got {self.runtime!r}")
+        from fusion_model.runtimes import check_runtime
+
+        check_runtime(self.runtime, "fusion runtime")
 
 
 @dataclass(frozen=True)

@@ -97,7 +97,7 @@ class FusionEngine(Protocol):
 
 @dataclass(frozen=True)
 class PipelineEngine:
-    """The :class:`~multiview.pipeline.FusionPipeline`, its network on torch or ONNX Runtime."""
+    """The :class:`~multiview.pipeline.FusionPipeline`, its fusion on any runtime (``fusion_model.runtimes``)."""
 
     fusion: "FusionModel"
     bridge: "TopologyBridge"
@@ -109,7 +109,7 @@ class PipelineEngine:
         ``"mhr"``: the given MHR map, else ``$MVFUSE_MHR_ASSETS`` for a non-stand-in body, else the
         shipped MHR -> stand-in map; a clear error says what to pass when none fits)."""
         from fusion_model.checkpoint import load_fusion_model
-        from fusion_model.onnx_graph import with_runtime
+        from fusion_model.graph_runtime import with_runtime
         from multiview.bridge import TopologyBridge, mhr_bridge_for
 
         fusion = with_runtime(load_fusion_model(config.model, config.body), config.runtime, threads=1)
@@ -123,10 +123,15 @@ class PipelineEngine:
     def body(self) -> "BodyModel":
         return self.fusion.body
 
+    def prepare(self, views: int) -> None:
+        """Build or load now what single frames of ``views`` cameras run on (a compiled runtime's
+        graph; nothing for torch), so that the first live frame does not wait for it."""
+        prepare = getattr(self.fusion, "prepare", None)
+        if prepare is not None:
+            prepare(views)
+
     def fuse_fn(self, rig: "Rig") -> FuseFn:
         from multiview.pipeline import FusionPipeline
 
-        prepare = getattr(self.fusion, "prepare", None)      # ONNX Runtime: the single-frame graph, now
-        if prepare is not None:
-            prepare(len(rig.names))
+        self.prepare(len(rig.names))
         return pipeline_fuse(FusionPipeline(rig, self.fusion, self.bridge))

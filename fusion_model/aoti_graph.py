@@ -1,0 +1,126 @@
+"""Single frames of the per-frame fusion compiled ahead of time to C++ by AOTInductor.
+
+At batch 1 the torch path's time is its op count: about 1,400 small ops, each dispatched from
+Python. ``torch.export`` traces the same :class:`~fusion_model.graph_runtime.FusionGraph` the
+ONNX export uses, AOTInductor fuses it into C++ kernels in one shared library, and a frame then
+runs with no Python between the kernels: 1.2 ms p50 against 8.5 ms in eager torch on one thread
+of this project's 2-core machine (``mvfuse bench fusion --runtime all``). Batches gain little
+(66 against 77 ms for 256 frames, 2 threads: their time is arithmetic), so :class:`AotiFusion`
+runs them in torch and compiles one package per view count for single frames, the live path.
+
+Compiling takes about 1.5 minutes per view count (a C++ compiler is needed, ``g++`` or what
+``$CXX`` names), once: the package is cached beside the ONNX exports
+(``~/.cache/mvfuse/aoti``, named by weights and code, :func:`fusion_model.graph_runtime.cache_file`)
+and loads in milliseconds afterwards. The compiled code targets the CPU it was built on: do not
+copy the cache to another kind of machine. CUDA is not used here (the package is built for the
+CPU; no GPU to test on).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import time
+import warnings
+from pathlib import Path
+
+import torch
+
+from fusion_model.graph_runtime import (FusionGraph, GraphFusion, cache_file, example_inputs, read_sidecar,
+                                        sidecar_path, write_sidecar)
+
+FORMAT = "mvfuse-fusion-aoti/1"
+log = logging.getLogger(__name__)
+
+
+def _check_compiler() -> None:
+    """``RuntimeError`` naming what to install when there is no C++ compiler to build with."""
+    cxx = os.environ.get("CXX") or "g++"
+    if shutil.which(cxx) is None and shutil.which("c++") is None:
+        raise RuntimeError(f"runtime 'aoti' compiles C++ on first use and found no compiler ({cxx!r} or 'c++' on PATH): "
+                           "install one (Debian: apt install g++) or use --runtime torch / onnxruntime")
+
+
+def compile_frame_package(model, path: str | Path, views: int) -> Path:
+    """Compile ``model``'s fusion of one frame of ``views`` cameras to ``path`` (``.pt2``, an
+    AOTInductor package) and its sidecar ``path.json`` (``fixed_shape [1, views]``).
+
+    Args:
+        model: a :class:`~fusion_model.FusionModel` with the fit network, float32, on the CPU.
+        path: output file; ``.pt2`` is added when missing.
+        views: the camera count the package takes (masked views allowed).
+
+    Returns:
+        The ``.pt2`` path written.
+    """
+    _check_compiler()
+    path = Path(path)
+    if path.suffix != ".pt2":
+        path = path.with_name(path.name + ".pt2")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    graph = FusionGraph(model.eval()).eval()
+    started = time.perf_counter()
+    log.warning("compiling the fusion for %d views with AOTInductor (about 1.5 minutes, once; cached as %s)", views, path)
+    with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
+        warnings.simplefilter("ignore")
+        program = torch.export.export(graph, example_inputs(model, 1, views))
+        # Write beside and rename: a reader never sees half a package.
+        partial = path.with_name(path.stem + ".partial.pt2")
+        torch._inductor.aoti_compile_and_package(program, package_path=str(partial))
+    partial.replace(path)
+    write_sidecar(path, model, FORMAT, [1, int(views)], compile_s=round(time.perf_counter() - started, 1))
+    return path
+
+
+def cached_package(model, views: int, cache_dir: str | Path | None = None) -> Path:
+    """The compiled single-frame package of ``model`` for ``views`` cameras in the cache,
+    compiled on first use (:func:`compile_frame_package`)."""
+    path = cache_file(model, "aoti", ".pt2", cache_dir, frame_views=views)
+    if not (path.exists() and sidecar_path(path).exists()):
+        compile_frame_package(model, path, views)
+    return path
+
+
+class AotiFusion(GraphFusion):
+    """A :class:`~fusion_model.FusionModel` whose single frames (``B == 1``) run a compiled
+    AOTInductor package for their view count (:func:`cached_package`: compiled on first use or
+    by :meth:`prepare`); batches run the torch model itself, same outputs.
+
+    Args:
+        model: the torch model (the packages are checked against its digest).
+        cache_dir: where the packages live (default: the cache, :func:`cached_package`).
+    """
+
+    runtime = "aoti"
+
+    def __init__(self, model, *, cache_dir: str | Path | None = None) -> None:
+        super().__init__(model)
+        self._cache_dir = cache_dir
+        self._frames: dict[int, object] = {}
+
+    def prepare(self, views: int) -> None:
+        """Load (compiling on first use, about 1.5 minutes) the package for single frames of
+        ``views`` cameras now, so that the first live frame does not wait for it."""
+        if views not in self._frames:
+            path = cached_package(self.model, views, self._cache_dir)
+            read_sidecar(path, self.model, FORMAT, "a cleared cache (it compiles again)")
+            self._frames[views] = torch._inductor.aoti_load_package(str(path))
+
+    def fuse(self, points_cam: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor,
+             mask: torch.Tensor | None = None, *, refine: bool = False, return_vertices: bool = False):
+        """As :meth:`FusionModel.fuse`; a batch of several frames goes to the torch model."""
+        if points_cam.dim() == 4 and points_cam.shape[0] != 1:
+            with torch.inference_mode():
+                return self.model.fuse(points_cam, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
+        return super().fuse(points_cam, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
+
+    def _run(self, points: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor,
+             mask: torch.Tensor) -> list[torch.Tensor]:
+        V = points.shape[1]
+        self.prepare(V)
+        with torch.inference_mode():
+            return list(self._frames[V](points, cam_R, cam_t, mask))
+
+
+__all__ = ["AotiFusion", "FORMAT", "cached_package", "compile_frame_package"]
