@@ -3,8 +3,9 @@
 At batch 1 the torch path's time is its op count: about 1,400 small ops, each dispatched from
 Python. ``torch.export`` traces the same :class:`~fusion_model.graph_runtime.FusionGraph` the
 ONNX export uses, AOTInductor fuses it into C++ kernels in one shared library, and a frame then
-runs with no Python between the kernels: 1.2 ms p50 against 8.5 ms in eager torch on one thread
-of this project's 2-core machine (``mvfuse bench fusion --runtime all``). Batches gain little
+runs with no Python between the kernels: the whole per-frame stage 1.6-1.7 ms p50 against
+7.6-8.4 ms in eager torch on one thread of this project's 2-core machine (``mvfuse bench fusion
+--runtime all``; the package's own call 1.2 ms). Batches gain little
 (66 against 77 ms for 256 frames, 2 threads: their time is arithmetic), so :class:`AotiFusion`
 runs them in torch and compiles one package per view count for single frames, the live path.
 
@@ -114,6 +115,16 @@ class AotiFusion(GraphFusion):
             with torch.inference_mode():
                 return self.model.fuse(points_cam, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
         return super().fuse(points_cam, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
+
+    def fuse_world(self, points_world: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor,
+                   mask: torch.Tensor | None = None, *, refine: bool = False, return_vertices: bool = False):
+        """As :meth:`FusionModel.fuse_world`; a batch of several frames goes to the torch model
+        as it is (not through the camera frames the compiled graph takes)."""
+        if points_world.dim() == 4 and points_world.shape[0] != 1:
+            with torch.inference_mode():
+                return self.model.fuse_world(points_world, cam_R, cam_t, mask, refine=refine,
+                                             return_vertices=return_vertices)
+        return super().fuse_world(points_world, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
 
     def _run(self, points: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor,
              mask: torch.Tensor) -> list[torch.Tensor]:

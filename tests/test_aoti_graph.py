@@ -75,6 +75,8 @@ def test_batches_run_in_torch(model, engine):
     with torch.inference_mode():
         want = model.fuse(_camera_frame(b), b.R, b.t)
     assert torch.equal(got.joints, want.joints)
+    with torch.inference_mode():
+        assert torch.equal(engine.fuse_world(b.points, b.R, b.t).joints, model.fuse_world(b.points, b.R, b.t).joints)
     assert set(engine._frames) == {2}                 # nothing compiled for the 3-view batch
     assert with_runtime(model, "aoti").runtime == "aoti"
 

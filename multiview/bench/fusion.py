@@ -53,8 +53,10 @@ def run(model_path: str = "default", repeats: int = 300, batch: int = 4096, fit_
     cam = torch.einsum("bvij,bvnj->bvni", data.R[:1], data.points[:1]) + data.t[:1, :, None]
     R1, t1 = data.R[0], data.t[0]
     out: dict[str, object] = {}
+    key = (lambda name, k: f"{name}_{k}") if len(runtimes) > 1 else (lambda name, k: k)
+    # Every runtime's batch 1 before any batched run: threads a multi-threaded run leaves spinning
+    # (OpenMP's, ONNX Runtime's pool) took a core from the next single-thread timing.
     for name in runtimes:
-        key = (lambda k: f"{name}_{k}") if len(runtimes) > 1 else (lambda k: k)
         with threads(1):
             engine = with_runtime(model, name, threads=1)
             if name != "torch":
@@ -67,13 +69,14 @@ def run(model_path: str = "default", repeats: int = 300, batch: int = 4096, fit_
 
         with torch.inference_mode(), threads(1):          # as the live pipeline runs it
             lat = time_call(one_frame, repeats, warmup=20)
-        out[key("ms_per_frame_p50")] = float(np.percentile(lat, 50))
-        out[key("ms_per_frame_p99")] = float(np.percentile(lat, 99))
+        out[key(name, "ms_per_frame_p50")] = float(np.percentile(lat, 50))
+        out[key(name, "ms_per_frame_p99")] = float(np.percentile(lat, 99))
+    for name in runtimes:
         with torch.inference_mode(), threads(n_threads) as n:
             engine = with_runtime(model, name, threads=n)
             b = data.points[:batch], data.R[:batch], data.t[:batch]
             tb = time_call(lambda: engine.fuse_world(*b), max(3, repeats // 50), warmup=2)
-            out[key("frames_per_s_batched")] = float(batch / (np.median(tb) / 1e3))
+            out[key(name, "frames_per_s_batched")] = float(batch / (np.median(tb) / 1e3))
             out["threads"] = n
     if model.surface_fit is not None:
         # The torch path's parts at batch 1: the closed-form fits of both views, then the view
