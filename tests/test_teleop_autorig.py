@@ -56,6 +56,25 @@ def walking_capture(tmp_path_factory):
 
 
 @pytest.mark.slow
+def test_compiled_graphs_are_prepared_before_the_live_loop():
+    # Both rigs' single-frame graphs when the live calibration is built: the provisional one-camera
+    # rig's and the calibrated rig's, so that no export runs on the calibration thread beside the
+    # live fusion and no live frame waits for a compile; an engine without prepare is fine.
+    from multiview.teleop.autorig import LiveCalibration
+
+    class Engine:
+        def __init__(self):
+            self.prepared = []
+
+        def prepare(self, views):
+            self.prepared.append(views)
+
+    engine = Engine()
+    LiveCalibration(engine, ["a", "b", "c"], "body", AutoRig())
+    assert engine.prepared == [1, 3]
+    LiveCalibration(object(), ["a", "b"], "body", AutoRig())
+
+
 def test_live_calibration_then_fusion(walking_capture, tmp_path):
     from calib.io import load_rig
     from calib.person import rig_errors
