@@ -17,8 +17,9 @@ from fusion_model.graph_runtime import cache_file, with_runtime
 
 from _fusion_helpers import CMU, real_motion_batch
 
-pytestmark = pytest.mark.skipif(shutil.which("g++") is None and shutil.which("c++") is None,
-                                reason="no C++ compiler: runtime 'aoti' cannot compile")
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(shutil.which("g++") is None and shutil.which("c++") is None,
+                                 reason="no C++ compiler: runtime 'aoti' cannot compile")]
 
 
 @pytest.fixture(scope="module")
