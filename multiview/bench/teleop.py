@@ -39,7 +39,7 @@ def _rss_mb() -> float:
         return int(fh.read().split()[1]) * resource.getpagesize() / 2**20
 
 
-def _pipeline(capture, model: str, body: str | None, runtime: str):  # noqa: ANN001, ANN202
+def _pipeline(capture, model: str, body: str | None, runtime: str = "torch"):  # noqa: ANN001, ANN202
     from multiview.pipeline import FusionPipeline
     from multiview.reconstruct import load_models
 
