@@ -130,7 +130,9 @@ class FusionModel(nn.Module):
 
     def pelvis(self, points_world: torch.Tensor) -> torch.Tensor:
         """``[..., N, 3]`` subsampled surfaces -> ``[..., 3]`` pelvis regressed from them."""
-        return torch.einsum("n,...nc->...c", self.regressor[0], points_world)
+        # A vector-matrix product per view, not einsum: the same sums, 3.7x faster at batch 1 and
+        # 2.6x batched in torch (einsum moved the points), and ONNX Runtime's Einsum took 6 ms.
+        return torch.matmul(self.regressor[0], points_world)
 
     def fuse_world(
         self,

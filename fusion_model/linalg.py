@@ -34,16 +34,31 @@ _ADJ = _COF[[0, 3, 6, 1, 4, 7, 2, 5, 8]].flatten()
 _COF = _COF.flatten()
 
 
+def gather_columns(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``x [R, K]``, ``index [L]`` int64 -> ``x[:, index]`` ``[R, L]``.
+
+    ``index_select`` in torch; in a traced ONNX graph a product with the one-hot ``[K, L]``
+    matrix of ``index`` (folded into a constant), the same numbers exactly (ones and zeros):
+    ONNX Runtime's Gather of a few columns from many rows took 15x the MatMul (1.71 against
+    0.11 ms for ``[11264, 9] -> 36``, 2 threads), while in torch at batch 1 the product is the
+    slower op (5 against 2 us).
+    """
+    if torch.jit.is_tracing():
+        rows = torch.arange(x.shape[1], device=x.device)
+        return x @ (rows[:, None] == index[None, :]).to(x.dtype)
+    return x.index_select(1, index)
+
+
 def cofactors_3x3(M: torch.Tensor, *, adjugate: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """``(*, 3, 3)`` -> (the cofactor matrix ``C (*, 3, 3)``, or its transpose the adjugate with
     ``adjugate=True``; the determinant ``(*)``): ``M^-T = C / det``, ``M^-1 = C^T / det``.
 
     One gather of the nine entries and one multiply-subtract (fewer ops than three cross
-    products, which matters at batch 1 and in an exported graph); ``index_select``, not
+    products, which matters at batch 1 and in an exported graph); :func:`gather_columns`, not
     advanced indexing, on the matrices as rows (along the last of more dims it is as slow).
     """
     m = M.reshape(-1, 9)
-    pairs = m.index_select(1, constant_on(_ADJ if adjugate else _COF, M.device)).view(-1, 9, 4)
+    pairs = gather_columns(m, constant_on(_ADJ if adjugate else _COF, M.device)).view(-1, 9, 4)
     cof = pairs[..., 0] * pairs[..., 1] - pairs[..., 2] * pairs[..., 3]
     # det = M's first row against C's first row (the adjugate's first column).
     first = cof[:, ::3] if adjugate else cof[:, :3]
@@ -81,4 +96,4 @@ def solve_spd(H: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.linalg.solve(H, b[..., None])[..., 0]
 
 
-__all__ = ["exporting", "constant_on", "cofactors_3x3", "inv_3x3", "solve_3x3", "solve_spd"]
+__all__ = ["exporting", "constant_on", "gather_columns", "cofactors_3x3", "inv_3x3", "solve_3x3", "solve_spd"]

@@ -30,7 +30,7 @@ from torch import nn
 
 from fusion_model._checks import check_shape
 from fusion_model.body.lbs import KinematicTree, _select
-from fusion_model.linalg import solve_spd
+from fusion_model.linalg import gather_columns, solve_spd
 from fusion_model.rotations import nearest_rotation
 from fusion_model.skeleton import NUM_BODY_JOINTS, NUM_JOINTS, PARENTS
 
@@ -296,7 +296,7 @@ class SurfaceFit(nn.Module):
         Z = torch.bmm(o, K.add(oww.transpose(1, 2), alpha=0.5))
         P = self.shape_pairs.shape[0] // 2
         # (On rows: along the last of four dims the same gather is about 10x slower.)
-        Gjk = Gp.view(B * 9, -1).index_select(1, self.shape_pairs).view(B, 3, 3, 2 * P)  # [B, 3, 3, 2P]
+        Gjk = gather_columns(Gp.view(B * 9, -1), self.shape_pairs).view(B, 3, 3, 2 * P)  # [B, 3, 3, 2P]
         GtG = (Gjk[..., None, :P] * Gjk[..., None, :, P:]).sum(1).view(B, -1)             # [B, (a, b, pair)]
         H = torch.baddbmm(torch.addmm(self.shape_prior_eye.view(1, -1), GtG, self.shape_sdsd).view(B, S, S) + Z
                           + Z.transpose(1, 2), a_mean, a_mean.transpose(1, 2), alpha=-n)
