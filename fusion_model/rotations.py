@@ -50,8 +50,11 @@ def axis_angle_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
 
 
 def matrix_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
-    """``(*, 3, 3)`` -> ``(*, 3)`` rotation vectors with angle in [0, pi]."""
-    return roma.rotmat_to_rotvec(R)
+    """``(*, 3, 3)`` -> ``(*, 3)`` rotation vectors with angle in [0, pi]: :func:`rotation_log`
+    (roma's ``rotmat_to_rotvec`` gives the same to float rounding, 3.6e-7 in float32, at 1.45x
+    the time for one frame's 22 rotations and 1.2x batched; ``tests/test_rotations.py`` checks
+    both against scipy)."""
+    return rotation_log(R)
 
 
 def quat_wxyz_to_xyzw(q_wxyz: torch.Tensor) -> torch.Tensor:
@@ -166,8 +169,8 @@ _AXES = torch.arange(3)
 
 def rotation_log(R: torch.Tensor) -> torch.Tensor:
     """``(*, 3, 3)`` rotations -> ``(*, 3)`` rotation vectors, angle in [0, pi]: the inverse of
-    :func:`rotation_exp`, equal to :func:`matrix_to_axis_angle` to float rounding, in about 45
-    tensor ops instead of roma's 110 (through a quaternion; 0.20 against 0.29 ms for 44
+    :func:`rotation_exp`, equal to roma's ``rotmat_to_rotvec`` to float rounding, in about 45
+    tensor ops instead of roma's 110 (through a quaternion; 0.19 against 0.27 ms for 22
     matrices, one thread), which at one frame per call is the view fusion's time.
 
     The angle is ``atan2(|w|, (tr R - 1) / 2)`` with ``w = vee(R - R^T) / 2 = sin(a) axis``
