@@ -96,6 +96,9 @@ class AotiFusion(GraphFusion):
     runtime = "aoti"
 
     def __init__(self, model, *, cache_dir: str | Path | None = None) -> None:
+        device = next(model.buffers()).device
+        if device.type != "cpu":
+            raise ValueError(f"runtime 'aoti' compiles the fusion for the CPU; the model is on {device}: use --runtime torch there")
         super().__init__(model)
         self._cache_dir = cache_dir
         self._frames: dict[int, object] = {}
@@ -106,7 +109,11 @@ class AotiFusion(GraphFusion):
         if views not in self._frames:
             path = cached_package(self.model, views, self._cache_dir)
             read_sidecar(path, self.model, FORMAT, "a cleared cache (it compiles again)")
-            self._frames[views] = torch._inductor.aoti_load_package(str(path))
+            try:
+                self._frames[views] = torch._inductor.aoti_load_package(str(path))
+            except Exception as exc:  # noqa: BLE001 - any loader failure: name the file and the fix
+                raise RuntimeError(f"{path}: the compiled package does not load ({type(exc).__name__}: "
+                                   f"{str(exc)[:200]}); delete it and its .json to compile it again") from exc
 
     def fuse(self, points_cam: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor,
              mask: torch.Tensor | None = None, *, refine: bool = False, return_vertices: bool = False):

@@ -13,7 +13,7 @@ import torch
 import fusion_model.aoti_graph as aoti_graph
 from fusion_model import load_fusion_model
 from fusion_model.evaluate import benchmark_batch
-from fusion_model.graph_runtime import cache_file, with_runtime
+from fusion_model.graph_runtime import cache_file, with_runtime, write_sidecar
 
 from _fusion_helpers import CMU, real_motion_batch
 
@@ -114,6 +114,15 @@ def test_bad_input_is_refused_before_the_package(model, engine):
         engine.fuse(cam, b.R[0], b.t[0])
     with pytest.raises(ValueError, match="refine"):
         engine.fuse(cam, b.R[0], b.t[0], refine=True)
+
+
+def test_a_damaged_package_is_a_clear_error(model, tmp_path):
+    path = cache_file(model, "aoti", ".pt2", tmp_path, frame_views=2)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(b"not a package")
+    write_sidecar(path, model, aoti_graph.FORMAT, [1, 2])
+    with pytest.raises(RuntimeError, match="does not load.*delete it"):
+        aoti_graph.AotiFusion(model, cache_dir=tmp_path).prepare(2)
 
 
 def test_no_compiler_is_a_clear_error(model, monkeypatch, tmp_path):
