@@ -69,6 +69,11 @@ def compile_frame_package(model, path: str | Path, views: int) -> Path:
         # Write beside and rename: a reader never sees half a package.
         partial = path.with_name(path.stem + ".partial.pt2")
         torch._inductor.aoti_compile_and_package(program, package_path=str(partial))
+        # The compiler's worker processes outlive the compile and slowed this process's frames:
+        # a live frame set took 4.0 ms right after a compile, 3.0 with them shut down.
+        from torch._inductor.async_compile import shutdown_compile_workers
+
+        shutdown_compile_workers()
     partial.replace(path)
     write_sidecar(path, model, FORMAT, [1, int(views)], compile_s=round(time.perf_counter() - started, 1))
     return path
