@@ -129,3 +129,38 @@ def test_no_compiler_is_a_clear_error(model, monkeypatch, tmp_path):
     monkeypatch.setattr(aoti_graph.shutil, "which", lambda name: None)
     with pytest.raises(RuntimeError, match="no compiler"):
         aoti_graph.compile_frame_package(model, tmp_path / "fusion", 2)
+
+
+def test_model_compile_fills_the_cache_ahead_of_the_live_start(model, engine, cache, monkeypatch, tmp_path):
+    # `mvfuse model compile --views ...`: a cached package is listed, a missing one compiled (here by a
+    # stand-in compiler that writes what the real one does, to keep the suite to one compile).
+    from _fusion_helpers import run_cli
+
+    monkeypatch.setenv("MVFUSE_CACHE", str(tmp_path))
+    done = cache_file(model, "aoti", ".pt2", cache, frame_views=2)
+    target = cache_file(model, "aoti", ".pt2", frame_views=2)
+    target.parent.mkdir(parents=True)
+    shutil.copy(done, target)
+    shutil.copy(done.with_name(done.name + ".json"), target.with_name(target.name + ".json"))
+    compiled = []
+
+    def fake_compile(model, path, views):
+        compiled.append(views)
+        path.write_bytes(b"package")
+        write_sidecar(path, model, aoti_graph.FORMAT, [1, views], compile_s=1.0)
+        return path
+
+    monkeypatch.setattr(aoti_graph, "compile_frame_package", fake_compile)
+    rc, out = run_cli("model", "compile", "--views", "2", "3", "--json")
+    assert rc == 0 and compiled == [3]
+    rows = {r["views"]: r for r in json.loads(out)["result"]}
+    assert rows[2]["cached"] and rows[2]["package"] == str(target)
+    assert not rows[3]["cached"] and rows[3]["compile_s"] == 1.0
+    assert aoti_graph.AotiFusion(model).fuse(*_one_frame(model)).joints.shape == (1, 24, 3)   # the copied package runs
+    with pytest.raises(SystemExit, match="at least 1"):
+        run_cli("model", "compile", "--views", "0")
+
+
+def _one_frame(model):
+    b = benchmark_batch(model, views=2, frames=1, seed=64)
+    return _camera_frame(b)[0], b.R[0], b.t[0]

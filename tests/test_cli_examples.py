@@ -40,6 +40,7 @@ NEEDS = {
     "train": ("minutes of training (tests/test_fusion_train.py trains a small model)", None),
     "eval": ("a minute of evaluation (tests/test_fusion_eval.py runs a small one)", None),
     "bench": ("minutes of benchmarking (tests/test_body_bench.py and others run small ones)", None),
+    "model compile": ("minutes of C++ compilation (tests/test_aoti_graph.py compiles one package)", None),
 }
 
 
