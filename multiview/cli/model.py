@@ -20,9 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--frame-views", type=int, metavar="V",
                    help="a graph for exactly one frame of V views (fixed shapes: about 1.7x faster at batch 1 "
                         "on ONNX Runtime, what a TensorRT engine wants); default: any batch and view count")
-    e.add_argument("--model", default="default", help="checkpoint (default: the shipped weights)")
-    e.add_argument("--body", help="body model file the checkpoint was trained for (default: the stand-in)")
-    e.add_argument("--json", action="store_true", help="print the sidecar as JSON")
+    _model_arguments(e, "print the sidecar as JSON")
     e.set_defaults(func=_export)
     c = add_subcommand(msub, "compile", "compile single frames of the fusion with AOTInductor into the cache "
                                         "(what --runtime aoti runs), ahead of the first live start",
@@ -30,10 +28,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--views", type=int, nargs="+", default=[2], metavar="V",
                    help="camera counts to compile for (default: 2); about 1.5 min each, once (a C++ compiler "
                         "is needed); already cached ones are only listed")
-    c.add_argument("--model", default="default", help="checkpoint (default: the shipped weights)")
-    c.add_argument("--body", help="body model file the checkpoint was trained for (default: the stand-in)")
-    c.add_argument("--json", action="store_true", help="print the packages as JSON")
+    _model_arguments(c, "print the packages as JSON")
     c.set_defaults(func=_compile)
+
+
+def _model_arguments(p: argparse.ArgumentParser, json_help: str) -> None:
+    """``--model``, ``--body`` and ``--json``, as every ``mvfuse model`` command takes them."""
+    p.add_argument("--model", default="default", help="checkpoint (default: the shipped weights)")
+    p.add_argument("--body", help="body model file the checkpoint was trained for (default: the stand-in)")
+    p.add_argument("--json", action="store_true", help=json_help)
 
 
 def _export(args: argparse.Namespace) -> int:
