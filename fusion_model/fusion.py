@@ -134,6 +134,10 @@ class FusionModel(nn.Module):
         # 2.6x batched in torch (einsum moved the points), and ONNX Runtime's Einsum took 6 ms.
         return torch.matmul(self.regressor[0], points_world)
 
+    def prepare(self, views: int) -> None:
+        """Nothing: eager torch has no graph to build before the first frame (the compiled
+        runtimes, :mod:`fusion_model.graph_runtime`, load theirs for ``views`` cameras here)."""
+
     def fuse_world(
         self,
         points_world: torch.Tensor,

@@ -157,13 +157,9 @@ class GraphFusion:
         """Already inference-only (the torch model's ``eval`` would return the torch model)."""
         return self
 
-    def prepare(self, views: int) -> None:
-        """Load (building on first use) what single frames of ``views`` cameras run on, now, so
-        that the first live frame does not wait for it. Nothing by default."""
-
     def _run(self, points: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor,
              mask: torch.Tensor) -> list[torch.Tensor]:
-        """The graph on checked inputs (module doc; masked views zeroed): its outputs in order."""
+        """The graph on checked inputs (module doc; every value finite): its outputs in order."""
         raise NotImplementedError
 
     def fuse(self, points_cam: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor,
@@ -183,8 +179,7 @@ class GraphFusion:
         mask = torch.ones(B, V, dtype=torch.bool) if mask is None else mask.bool()   # shape checked above
         if not bool(mask.any(1).all()):
             raise ValueError("view mask: every row needs at least one available view")
-        # Masked views may hold anything; the graph masks them, but NaN must not reach it.
-        pts = pts.masked_fill(~mask[..., None, None], 0.0)
+        # Masked views holding NaN were zeroed by finite_views; the graph masks the rest.
         joints, go, bp, betas, transl, weights = self._run(pts.contiguous(), R.contiguous(), t.contiguous(), mask)
         verts = self.model.body(go, bp, betas, transl).vertices if return_vertices else None
         return FusedBody(go, bp, betas, transl, weights, joints, verts)

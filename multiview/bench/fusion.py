@@ -27,6 +27,7 @@ import platform
 import numpy as np
 import torch
 
+from fusion_model.runtimes import RUNTIMES
 from multiview.bench import threads, time_call
 from multiview.cli import add_subcommand
 
@@ -43,7 +44,7 @@ def run(model_path: str = "default", repeats: int = 300, batch: int = 4096, fit_
     from multiview.bench.bridge import synthetic_bridge
 
     model = load_fusion_model(model_path)
-    runtimes = {"both": ["torch", "onnxruntime"], "all": ["torch", "onnxruntime", "aoti"]}.get(runtime, [runtime])
+    runtimes = {"both": ["torch", "onnxruntime"], "all": list(RUNTIMES)}.get(runtime, [runtime])
     data = benchmark_batch(model, views=2, frames=max(batch, fit_frames), seed=12345)
     bridge = synthetic_bridge(num_target=model.body.num_vertices).subset(model.indices.numpy())
     rng = np.random.default_rng(0)
@@ -59,8 +60,7 @@ def run(model_path: str = "default", repeats: int = 300, batch: int = 4096, fit_
     for name in runtimes:
         with threads(1):
             engine = with_runtime(model, name, threads=1)
-            if name != "torch":
-                engine.prepare(2)          # the single-frame graph built or loaded before the timing
+            engine.prepare(2)              # a compiled runtime's single-frame graph, before the timing
 
         def one_frame(engine=engine) -> object:
             bridged = bridge(mhr[0])                                  # [2, N, 3]
@@ -127,7 +127,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--repeats", type=int, default=300, help="timed batch-1 calls")
     p.add_argument("--batch", type=int, default=4096, help="frames per batched call")
     p.add_argument("--threads", type=int, default=None, help="threads for the batched runs (default: all cores)")
-    p.add_argument("--runtime", choices=["torch", "onnxruntime", "aoti", "both", "all"], default="torch",
+    p.add_argument("--runtime", choices=[*RUNTIMES, "both", "all"], default="torch",
                    help="engine for the fusion: torch eager, the exported ONNX graph on ONNX Runtime "
                         "(pip install 'mvfuse[onnx]'), single frames compiled by AOTInductor (aoti: "
                         "about 1.5 min to compile on first use), torch and ONNX Runtime side by side "

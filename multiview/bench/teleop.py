@@ -44,9 +44,7 @@ def _pipeline(capture, model: str, body: str | None, runtime: str = "torch"):  #
     from multiview.reconstruct import load_models
 
     m = load_models(capture, body=body, model=model, runtime=runtime)
-    prepare = getattr(m.fusion, "prepare", None)         # a compiled runtime's single-frame graph, before the timing
-    if prepare is not None:
-        prepare(len(capture.camera_names))
+    m.fusion.prepare(len(capture.camera_names))         # a compiled runtime's single-frame graph, before the timing
     return FusionPipeline(capture.rig, m.fusion, m.bridge)
 
 

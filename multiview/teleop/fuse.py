@@ -126,9 +126,7 @@ class PipelineEngine:
     def prepare(self, views: int) -> None:
         """Build or load now what single frames of ``views`` cameras run on (a compiled runtime's
         graph; nothing for torch), so that the first live frame does not wait for it."""
-        prepare = getattr(self.fusion, "prepare", None)
-        if prepare is not None:
-            prepare(views)
+        self.fusion.prepare(views)
 
     def fuse_fn(self, rig: "Rig") -> FuseFn:
         from multiview.pipeline import FusionPipeline
