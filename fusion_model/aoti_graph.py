@@ -99,6 +99,7 @@ class AotiFusion(GraphFusion):
     """
 
     runtime = "aoti"
+    batches_in_torch = True
 
     def __init__(self, model, *, cache_dir: str | Path | None = None) -> None:
         device = next(model.buffers()).device
@@ -119,24 +120,6 @@ class AotiFusion(GraphFusion):
             except Exception as exc:  # noqa: BLE001 - any loader failure: name the file and the fix
                 raise RuntimeError(f"{path}: the compiled package does not load ({type(exc).__name__}: "
                                    f"{str(exc)[:200]}); delete it and its .json to compile it again") from exc
-
-    def fuse(self, points_cam: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor,
-             mask: torch.Tensor | None = None, *, refine: bool = False, return_vertices: bool = False):
-        """As :meth:`FusionModel.fuse`; a batch of several frames goes to the torch model."""
-        if points_cam.dim() == 4 and points_cam.shape[0] != 1:
-            with torch.inference_mode():
-                return self.model.fuse(points_cam, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
-        return super().fuse(points_cam, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
-
-    def fuse_world(self, points_world: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor,
-                   mask: torch.Tensor | None = None, *, refine: bool = False, return_vertices: bool = False):
-        """As :meth:`FusionModel.fuse_world`; a batch of several frames goes to the torch model
-        as it is (not through the camera frames the compiled graph takes)."""
-        if points_world.dim() == 4 and points_world.shape[0] != 1:
-            with torch.inference_mode():
-                return self.model.fuse_world(points_world, cam_R, cam_t, mask, refine=refine,
-                                             return_vertices=return_vertices)
-        return super().fuse_world(points_world, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
 
     def _run(self, points: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor,
              mask: torch.Tensor) -> list[torch.Tensor]:

@@ -238,7 +238,8 @@ def _truth(batch: SynthBatch, model: FusionModel):
 
 
 def score(pred: Prediction, batch: SynthBatch, model: FusionModel, truth=None) -> dict[str, float]:
-    """Mean metrics of one method (millimetres, degrees, ms per frame; NaN where it has no such output).
+    """Mean metrics of one method (millimetres, degrees, ms per frame; NaN where it has no such output),
+    and ``mpjpe_p95_mm``, the 95th percentile of the per-frame MPJPE (the worst frames).
 
     ``jitter_mm`` (mm/frame^2) is scored when ``batch.extras`` has ``"fps"`` (consecutive frames).
     """
@@ -252,8 +253,10 @@ def score(pred: Prediction, batch: SynthBatch, model: FusionModel, truth=None) -
         else:
             tv = batch.gt_points if pred.vertices.shape[1] == batch.gt_points.shape[1] else true.vertices
             pve_mm = 1000 * float(pve(pred.vertices.float(), tv.float(), j[:, 0], tj[:, 0]).mean())
+        per_frame = mpjpe(j, tj)
         out = {
-            "mpjpe_mm": 1000 * float(mpjpe(j, tj).mean()),
+            "mpjpe_mm": 1000 * float(per_frame.mean()),
+            "mpjpe_p95_mm": 1000 * float(per_frame.quantile(0.95)),
             "pa_mpjpe_mm": 1000 * float(pa_mpjpe(j, tj).mean()),
             "pve_mm": pve_mm,
             "world_mm": 1000 * float(world_joint_error(j, tj).mean()),

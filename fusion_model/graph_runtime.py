@@ -142,6 +142,9 @@ class GraphFusion:
     (:meth:`_run`); this class checks and prepares its inputs and poses vertices when asked."""
 
     runtime: str
+    batches_in_torch: bool = False
+    """Run batches of several frames on the torch model itself (a runtime compiled for single
+    frames only), as they are: world-frame ones not moved through the camera frames first."""
 
     def __init__(self, model) -> None:
         self.model = model
@@ -162,9 +165,15 @@ class GraphFusion:
         """The graph on checked inputs (module doc; every value finite): its outputs in order."""
         raise NotImplementedError
 
+    def _torch_batch(self, points: torch.Tensor) -> bool:
+        return self.batches_in_torch and points.dim() == 4 and points.shape[0] != 1
+
     def fuse(self, points_cam: torch.Tensor, cam_R: torch.Tensor, cam_t: torch.Tensor,
              mask: torch.Tensor | None = None, *, refine: bool = False, return_vertices: bool = False) -> FusedBody:
         """As :meth:`FusionModel.fuse` (``[B, V, P, 3]`` or ``[V, P, 3]`` camera-frame surfaces)."""
+        if self._torch_batch(points_cam):
+            with torch.inference_mode():
+                return self.model.fuse(points_cam, cam_R, cam_t, mask, refine=refine, return_vertices=return_vertices)
         if refine:
             raise ValueError(f"refine=True: the pose prior is not part of the compiled graph; use runtime 'torch', not {self.runtime!r}")
         if points_cam.dim() == 3:
@@ -188,6 +197,10 @@ class GraphFusion:
                    mask: torch.Tensor | None = None, *, refine: bool = False, return_vertices: bool = False) -> FusedBody:
         """As :meth:`FusionModel.fuse_world`: world-frame surfaces, moved to each camera's frame first."""
         check_shape(points_world, ["B", "V", "P", 3], "points_world")
+        if self._torch_batch(points_world):
+            with torch.inference_mode():
+                return self.model.fuse_world(points_world, cam_R, cam_t, mask, refine=refine,
+                                             return_vertices=return_vertices)
         B, V = points_world.shape[:2]
         R = torch.as_tensor(cam_R, dtype=points_world.dtype).expand(B, V, 3, 3)
         t = torch.as_tensor(cam_t, dtype=points_world.dtype).expand(B, V, 3)

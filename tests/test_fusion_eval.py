@@ -11,7 +11,7 @@ from _fusion_helpers import SHARED, run_cli, untrained_model
 from fusion_model.checkpoint import WEIGHTS_DIR, save_checkpoint
 from fusion_model.metrics import mpjpe, pa_mpjpe, procrustes_align
 
-KEYS = {"mpjpe_mm", "pa_mpjpe_mm", "pve_mm", "world_mm", "root_err_mm", "orient_err_deg", "ms_per_frame"}
+KEYS = {"mpjpe_mm", "mpjpe_p95_mm", "pa_mpjpe_mm", "pve_mm", "world_mm", "root_err_mm", "orient_err_deg", "ms_per_frame"}
 METHODS = ("single_view_raw", "raw_naive_mean", "dlt", "single_view", "naive", "iterative", "fusion")
 
 
@@ -45,6 +45,8 @@ def test_eval_json_schema_on_a_tiny_run(tmp_path):
     assert "best_view_mpjpe_mm" in r["methods"]["single_view"]
     assert r["methods"]["single_view"]["best_view_mpjpe_mm"] <= r["methods"]["single_view"]["mpjpe_mm"] + 1e-6
     assert -1 <= r["methods"]["fusion"]["weight_error_corr"] <= 1
+    # The worst frames' error is at least the mean (a percentile near the top of 6 frames).
+    assert all(m["mpjpe_p95_mm"] >= m["mpjpe_mm"] for m in r["methods"].values())
 
 
 def test_metrics_against_closed_forms():
