@@ -19,7 +19,8 @@ What is simulated, reusing ``fusion_model.synth``:
 * rig: :func:`fusion_model.synth.rigs.random_rig` around the people;
 * per camera and frame, a SAM 3D Body-like monocular prediction from the error model
   (:func:`fusion_model.synth.errors.apply_errors`: depth along the ray, rotation, per-joint pose,
-  shape and surface noise, leg swaps, missed views), with 2D keypoints and a box projected
+  shape and surface noise, leg swaps, missed views; independent from frame to frame, or
+  persisting over ``errors.correlation_s`` seconds), with 2D keypoints and a box projected
   through the true camera, in a random person order (the estimator's list order is no identity);
 * clocks: each camera's timestamps can be shifted (``clock_offsets``: seconds its clock is
   ahead, so ``sync`` should find ``-offset``), jittered, and frames dropped.
@@ -299,7 +300,7 @@ def synth_capture(out: str | Path, config: SynthCaptureConfig = SynthCaptureConf
         truth_transl[p], truth_joints[p] = transl, joints
         tt = lambda a: torch.as_tensor(np.asarray(a), dtype=body.dtype)  # noqa: E731
         err = apply_errors(cfg.errors, tt(go[p]), axis_angle_to_matrix(tt(bp[p])), tt(np.repeat(betas[p:p + 1], T, 0)),
-                           tt(joints), cam_R.expand(T, C, 3, 3), centres.expand(T, C, 3), gen)
+                           tt(joints), cam_R.expand(T, C, 3, 3), centres.expand(T, C, 3), gen, cfg.fps)
         for c in range(C):
             cam = rig[c]
             vv, vj = _pose(body, err.global_orient[:, c].numpy(), err.body_pose[:, c].numpy(), err.betas[:, c].numpy())

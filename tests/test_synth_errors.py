@@ -161,3 +161,51 @@ def test_depth_ambiguous_pose_errors_barely_move_the_image():
         ratios.append(px_depth / px_other)
     assert float(torch.cat(ratios).median()) < 0.5, torch.cat(ratios)     # measured 0.38 (random axes: ~1)
     assert torch.all(axes[:, [9, 10, 14]] == 0)                       # feet and head: leaves, no bone below
+
+
+def test_correlated_draws_are_a_stationary_ar1_process():
+    from fusion_model.synth.errors import correlated_normal
+
+    # rho = 0: the generator's own draws, bit for bit (every earlier number stands).
+    a = correlated_normal((50, 3), torch.Generator().manual_seed(5), 0.0, torch.float64)
+    assert torch.equal(a, torch.randn(50, 3, generator=torch.Generator().manual_seed(5), dtype=torch.float64))
+    rho = 0.9
+    z = correlated_normal((40000, 4), torch.Generator().manual_seed(6), rho, torch.float64).numpy()
+    # Unit variance at every step (the first included: a stationary start) and lag-k correlation rho^k.
+    assert abs(z.var() - 1) < 0.05 and abs(float(np.mean(z[0] ** 2))) < 10
+    for k in (1, 2, 5):
+        r = float(np.mean(z[k:] * z[:-k]))
+        assert abs(r - rho ** k) < 0.03, (k, r)
+
+
+def test_correlation_makes_errors_persist_with_the_same_levels():
+    from dataclasses import replace
+
+    from fusion_model.synth.errors import apply_errors
+
+    arrays, body = standin()
+    T, fps, tau = 3000, 30.0, 0.5
+    go = torch.eye(3, dtype=torch.float32).expand(T, 3, 3)
+    bp = torch.eye(3, dtype=torch.float32).expand(T, 21, 3, 3)
+    betas = torch.zeros(T, 10)
+    joints = body.joints(go, bp, betas)
+    R = torch.eye(3).expand(T, 1, 3, 3)
+    C = torch.tensor([0.0, -3.0, 1.0]).expand(T, 1, 3)
+
+    def draw(errors, frame_rate):
+        return apply_errors(errors, go, bp, betas, joints, R, C, torch.Generator().manual_seed(1), frame_rate)
+
+    indep = draw(DEFAULT_ERRORS, None)
+    # Without a time constant the frame rate changes nothing.
+    assert torch.equal(draw(DEFAULT_ERRORS, fps).depth_scale, indep.depth_scale)
+    # (Frequent swaps, so that there are many runs to average.)
+    errors = replace(DEFAULT_ERRORS, swap_prob=0.2)
+    indep, corr = draw(errors, None), draw(replace(errors, correlation_s=tau), fps)
+    for e, lag1 in ((indep, 0.0), (corr, np.exp(-1 / (fps * tau)))):
+        d = (e.depth_scale[:, 0] - 1).numpy()
+        assert abs(d.std() / DEFAULT_ERRORS.depth_rel - 1) < 0.15, d.std()
+        assert abs(np.corrcoef(d[1:], d[:-1])[0, 1] - lag1) < 0.05
+        # Swaps keep their rate; persisting, they come in runs lasting tau on average.
+        assert abs(float(e.swapped.float().mean()) - 0.2) < 0.06
+    runs = lambda s: int(s.sum()) / max(1, int((s[1:] & ~s[:-1]).sum()))  # noqa: E731
+    assert runs(indep.swapped[:, 0]) < 1.5 and abs(runs(corr.swapped[:, 0]) / (fps * tau) - 1) < 0.3

@@ -15,6 +15,16 @@ Applied per view to the true body parameters, in the view's camera geometry:
 * shape noise on the betas, and a small per-vertex surface noise;
 * occasional left/right confusions of the legs (the classic monocular swap) and missed views.
 
+Over time the errors are independent from frame to frame by default. A real per-image estimator's
+are not: consecutive images look alike, so its errors drift slowly (per-frame HMR methods on
+3DPW show acceleration errors several times below what independent errors of their size would
+give). ``correlation_s`` makes every draw of a sequence (frames in time order, the
+``frame_rate`` of :func:`apply_errors`) a stationary first-order autoregressive process with
+that time constant (:func:`correlated_normal`), and swaps and missed views a two-state Markov
+chain whose events last ``correlation_s`` on average: the same marginal levels, the same swap and
+miss rates, but errors that persist. Independent samples
+(the procedural training and evaluation sets) stay independent.
+
 :data:`DEFAULT_ERRORS` is tuned so that single-view errors land near SAM 3D Body's published
 levels (3DPW MPJPE about 55-60 mm, PA-MPJPE 30-34 mm; EMDB about 62-65 / 37-38 mm); the
 measured levels are stated in ``docs/fusion_model.md`` and checked by ``tests/test_synth_errors.py``.
@@ -78,6 +88,7 @@ class ErrorModel:
     surface_m: float = 0.004         # per-vertex surface noise std, metres
     swap_prob: float = 0.03          # probability of a left/right leg confusion per view
     miss_prob: float = 0.05          # probability that a view has no prediction
+    correlation_s: float = 0.0       # time constant of the errors over a sequence's frames, s (0: independent)
 
     def scaled(self, s: float) -> ErrorModel:
         """All noise levels times ``s`` (probabilities unchanged): harder or easier data."""
@@ -189,6 +200,22 @@ def view_difficulty(model: ErrorModel, global_orient: torch.Tensor, joints: torc
     return boost, scale * (1 + model.occlusion_gain * behind) * boost[..., None], to_cam
 
 
+def correlated_normal(shape: tuple[int, ...], generator: torch.Generator, rho: float, dtype: torch.dtype,
+                      device: torch.device | None = None) -> torch.Tensor:
+    """Standard normal draws ``shape``, each series along dim 0 the stationary AR(1) process
+    ``z_t = rho z_(t-1) + sqrt(1 - rho^2) e_t`` (unit variance at every step, lag-k correlation
+    ``rho^k``); ``rho = 0`` gives the generator's plain draws, bit for bit."""
+    e = torch.randn(*shape, generator=generator, dtype=dtype, device=device)
+    if rho <= 0 or shape[0] < 2:
+        return e
+    from scipy.signal import lfilter
+
+    x = e.double().cpu().numpy()
+    # z_0 = e_0 (stationary start); then the recursion, its first step seeded with rho z_0.
+    rest = lfilter([np.sqrt(1 - rho * rho)], [1.0, -rho], x[1:], axis=0, zi=rho * x[:1])[0]
+    return torch.as_tensor(np.concatenate([x[:1], rest]), dtype=dtype, device=device)
+
+
 def apply_errors(
     model: ErrorModel,
     global_orient: torch.Tensor,
@@ -198,6 +225,7 @@ def apply_errors(
     cam_R: torch.Tensor,
     cam_centres: torch.Tensor,
     generator: torch.Generator,
+    frame_rate: float | None = None,
 ) -> ViewErrors:
     """Perturb the true body once per camera.
 
@@ -209,15 +237,28 @@ def apply_errors(
         cam_R: ``[B, C, 3, 3]`` ``R_cam_from_world``.
         cam_centres: ``[B, C, 3]`` world.
         generator: torch random generator (seeded by the caller).
+        frame_rate: frames per second when the ``B`` bodies are one sequence in time order: then
+            ``model.correlation_s`` applies (module doc). ``None``: independent samples.
     """
     B, C = cam_R.shape[:2]
     dt, dev = global_orient.dtype, global_orient.device
+    rho = float(np.exp(-1.0 / (frame_rate * model.correlation_s))) if frame_rate and model.correlation_s > 0 else 0.0
 
     def randn(*shape: int) -> torch.Tensor:
-        return torch.randn(*shape, generator=generator, dtype=dt, device=dev)
+        return correlated_normal(shape, generator, rho, dt, dev)
 
-    def rand(*shape: int) -> torch.Tensor:
-        return torch.rand(*shape, generator=generator, dtype=dt, device=dev)
+    def events(prob: float, *shape: int) -> torch.Tensor:
+        u = torch.rand(*shape, generator=generator, dtype=dt, device=dev)
+        if rho == 0:
+            return u < prob
+        # A two-state Markov chain over the frames: the rate stays ``prob``, each event lasts
+        # ``correlation_s`` on average (leaving it has probability 1 / that many frames).
+        leave = min(1.0, 1.0 / (frame_rate * model.correlation_s))
+        enter = min(1.0, prob * leave / max(1.0 - prob, 1e-9))
+        state = [u[0] < prob]
+        for t in range(1, shape[0]):
+            state.append(torch.where(state[-1], u[t] >= leave, u[t] < enter))
+        return torch.stack(state)
 
     boost, pose_scale, to_cam = view_difficulty(model, global_orient, joints, cam_centres)
 
@@ -236,7 +277,7 @@ def apply_errors(
     noise = axis_angle_to_matrix(omega * pose_scale[..., None])
     bp = noise @ body_pose[:, None]
 
-    swapped = rand(B, C) < model.swap_prob
+    swapped = events(model.swap_prob, B, C)
     if bool(swapped.any()):
         bp = torch.where(swapped[..., None, None, None], mirror_pose(bp), bp)
 
@@ -244,5 +285,5 @@ def apply_errors(
     depth = 1 + randn(B, C) * model.depth_rel
     offset = randn(B, C, 3) * model.image_plane_m
     offset = offset - (offset * to_cam).sum(-1, keepdim=True) * to_cam  # across the ray only
-    missed = rand(B, C) < model.miss_prob
+    missed = events(model.miss_prob, B, C)
     return ViewErrors(go, bp, bt, depth, offset, swapped, missed)

@@ -170,11 +170,13 @@ class SynthGenerator:
 
     def observe(self, go: torch.Tensor, bp: torch.Tensor, betas: torch.Tensor, transl: torch.Tensor,
                 num_views: int | None = None, rig: RigArrays | None = None,
-                posed: tuple[torch.Tensor, torch.Tensor] | None = None) -> SynthBatch:
+                posed: tuple[torch.Tensor, torch.Tensor] | None = None,
+                frame_rate: float | None = None) -> SynthBatch:
         """Given true bodies (``go [B, 3, 3]`` world, ``bp [B, 21, 3, 3]``, ``betas [B, S]``,
         ``transl [B, 3]`` metres), the cameras (``rig``, else a random rig per body) and each
         camera's monocular prediction. ``posed``: the bodies' points and joints without ``transl``
-        when already computed."""
+        when already computed. ``frame_rate``: the bodies are one sequence at that rate, in time
+        order (the error model's ``correlation_s`` then applies; ``None``: independent samples)."""
         B, rng, cfg = go.shape[0], self.rng, self.config
         pts0, joints0 = self.body(self._rot_mats(go, bp), betas) if posed is None else posed
         gt_points, joints = pts0 + transl[:, None], joints0 + transl[:, None]
@@ -204,7 +206,7 @@ class SynthGenerator:
         if len(cfg.error_scales) > 1:
             scale = float(rng.choice(np.asarray(cfg.error_scales)))
             errors = errors.scaled(scale) if scale > 0 else replace(NO_ERRORS, miss_prob=errors.miss_prob)
-        err = apply_errors(errors, go, bp, betas, joints, R, centres, self.gen)
+        err = apply_errors(errors, go, bp, betas, joints, R, centres, self.gen, frame_rate)
         mask = mask & ~err.missed
         mask[:, 0] |= ~mask.any(1)                      # every sample keeps at least one view
         # Pose only the view slots that have a camera (padded slots stay at zero).

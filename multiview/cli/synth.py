@@ -37,6 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--motion", metavar="FILE",
                    help="an imported motion file (mvfuse motion import) that person 0 plays, frame by frame, with "
                         "its translation and shape, instead of the procedural motion")
+    c.add_argument("--error-correlation", type=float, default=0.0, metavar="SECONDS",
+                   help="time constant of the monocular errors over the frames (default 0: independent per frame; "
+                        "a real estimator's persist, e.g. 0.3 or 1)")
     c.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     c.add_argument("--scenario", choices=("spread", "crossing"), default="spread",
                    help="spread: people side by side; crossing: two people walk past each other")
@@ -52,8 +55,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from fusion_model.synth.errors import DEFAULT_ERRORS
     from multiview.synth_capture import SynthCaptureConfig, clear_out_dir, synth_capture
 
+    if not args.error_correlation >= 0:
+        raise ValueError(f"--error-correlation must be >= 0 seconds, got {args.error_correlation}")
     clear_out_dir(args.out, force=args.force)  # before the work: a refusal costs nothing
     frames, fps = args.frames, args.fps
     if args.motion is not None and (frames is None or fps is None):
@@ -65,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = SynthCaptureConfig(cameras=args.cameras, people=args.people, frames=90 if frames is None else frames,
                              fps=30.0 if fps is None else fps, seed=args.seed, scenario=args.scenario,
                              layout=args.layout, file_format=args.file_format,
-                             clock_offsets=dict(args.clock_offset), drop_prob=args.drop, motion=args.motion)
+                             clock_offsets=dict(args.clock_offset), drop_prob=args.drop, motion=args.motion,
+                             errors=replace(DEFAULT_ERRORS, correlation_s=args.error_correlation))
     sc = synth_capture(args.out, cfg, progress=not args.json)
     info = {"capture": str(sc.root), "rig": str(sc.root / "rig.toml"), "truth": str(sc.root / "ground_truth/truth.npz"),
             "cameras": sc.rig.names, "people": cfg.people, "frames": cfg.frames, "body_model": sc.truth.body_model}
