@@ -19,7 +19,11 @@ its 2D keypoints and the calibrated cameras -- and is scored against the true bo
 * ``naive``: the views' world-frame surfaces averaged, then decoded as one view;
 * ``iterative``: multi-view fitting -- body parameters optimised with Adam (a few hundred steps)
   to all views' root-relative surfaces and their 2D keypoints, with a small pose/shape prior;
-* ``fusion``: the learned fusion (root from the calibrated pelvis rays).
+* ``fusion``: the learned fusion (root from the calibrated pelvis rays);
+* ``fusion_smoothed`` (real clips, when the caller gives a smoother): the fusion's per-frame
+  output smoothed over time as ``mvfuse reconstruct`` writes it. With the error model's default
+  independent errors from frame to frame this flatters smoothing; ``correlation_s`` of the error
+  model (``mvfuse eval --error-correlation``) makes the errors persist as a real estimator's do.
 
 Metrics: MPJPE (root-aligned, 24 joints), PA-MPJPE, PVE (root-aligned; all vertices, or the
 subsample for the raw rows), world error (unaligned joints), root error, global orientation
@@ -53,6 +57,12 @@ EVAL_SEED_OFFSET = 2_000_003
 
 METHODS = ("single_view_raw", "raw_naive_mean", "dlt", "single_view", "naive", "iterative", "fusion")
 
+Smooth = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, float],
+                  tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]]
+"""``(global_orient [T, 3, 3], body_pose [T, 21, 3, 3], betas [T, S], transl [T, 3], fps) -> the
+same, smoothed``: one person's track over consecutive frames (``multiview.smoothing.smooth_track``
+with the body bound, injected by the caller: ``fusion_model`` does not import ``multiview``)."""
+
 Triangulate = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """``(cam_from_world [V, 3, 4], xy [V, N, 2] normalised image coordinates, weights [V, N]) ->
 points [N, 3]`` world (NaN where it cannot): ``calib.triangulate.dlt``, injected by the caller
@@ -83,7 +93,8 @@ def motion_batch(model: FusionModel, clip, views: int = 2, seed: int = 0, errors
 
     ``clip``: a :class:`fusion_model.motion.MotionClip` (``global_orient [T, 3, 3]`` world,
     ``body_pose [T, 21, 3, 3]``, ``betas``, ``transl [T, 3]``, ``fps``) fitted to this body model.
-    The rig looks at the clip's mean pelvis; errors are drawn per frame (none missed).
+    The rig looks at the clip's mean pelvis; errors are drawn per frame (none missed), over time
+    as ``errors.correlation_s`` says (0: independent from frame to frame).
     ``extras["fps"]`` holds the clip's rate.
     """
     gen = SynthGenerator(model.body_arrays, model.indices.numpy(), SynthConfig(errors=replace(errors, miss_prob=0.0)),
@@ -98,7 +109,7 @@ def motion_batch(model: FusionModel, clip, views: int = 2, seed: int = 0, errors
     pelvis = gen.body.joints(gen._rot_mats(go, bp), betas)[:, 0] + transl
     rig = random_rig(gen.rng, views, subject=pelvis.double().mean(0).numpy(), distance=gen.config.distance,
                      height=gen.config.height)
-    batch = gen.observe(go, bp, betas, transl, rig=rig)
+    batch = gen.observe(go, bp, betas, transl, rig=rig, frame_rate=float(clip.fps))
     batch.extras["fps"] = float(clip.fps)
     return batch
 
@@ -119,6 +130,17 @@ def run_fusion(model: FusionModel, batch: SynthBatch, refine: bool = False) -> t
     """The learned fusion on all views; returns the prediction and the view weights ``[F, V]``."""
     fused, s = _timed(lambda: model.fuse_world(batch.points, batch.R, batch.t, batch.mask, refine=refine))
     return _from_fused(model, fused, s), fused.view_weights
+
+
+@torch.no_grad()
+def run_fusion_smoothed(model: FusionModel, batch: SynthBatch, smooth: Smooth) -> Prediction:
+    """The fusion on a clip's consecutive frames, then ``smooth`` over time (``batch.extras["fps"]``)."""
+    def go():
+        f = model.fuse_world(batch.points, batch.R, batch.t, batch.mask)
+        go_, bp, betas, transl = smooth(f.global_orient, f.body_pose, f.betas, f.transl, batch.extras["fps"])
+        return model.body(go_, bp, betas, transl), go_
+    (posed, go_), s = _timed(go)
+    return Prediction(posed.joints, posed.vertices, go_, s)
 
 
 @torch.no_grad()
@@ -287,14 +309,15 @@ def _per_frame_mpjpe(pred: Prediction, truth) -> torch.Tensor:
 
 
 def evaluate_batch(model: FusionModel, batch: SynthBatch, iterative_steps: int = 300, refine: bool = False,
-                   triangulate: Triangulate | None = None) -> dict[str, dict[str, float]]:
+                   triangulate: Triangulate | None = None, smooth: Smooth | None = None) -> dict[str, dict[str, float]]:
     """Every method on one benchmark batch: ``{method: metrics}`` (module doc).
 
     ``single_view`` adds ``best_view_mpjpe_mm`` (oracle best view per frame); ``fusion`` adds
     ``weight_error_corr`` (Pearson correlation, over frames, of each view's weight and its
     single-view MPJPE, views centred per frame: negative = more weight on the less wrong view) and
     ``better_view_weight_share`` (fraction of frames whose larger weight is on the lower-error view).
-    ``dlt`` needs ``triangulate`` and two views; ``iterative`` is skipped with 0 steps.
+    ``dlt`` needs ``triangulate`` and two views; ``iterative`` is skipped with 0 steps;
+    ``fusion_smoothed`` needs ``smooth`` and consecutive frames (``batch.extras["fps"]``).
     """
     model = model.eval()
     with torch.no_grad():
@@ -321,6 +344,8 @@ def evaluate_batch(model: FusionModel, batch: SynthBatch, iterative_steps: int =
     if iterative_steps > 0:
         methods["iterative"] = score(run_iterative(model, batch, steps=iterative_steps), batch, model, truth)
     methods["fusion"] = fusion
+    if smooth is not None and "fps" in batch.extras:
+        methods["fusion_smoothed"] = score(run_fusion_smoothed(model, batch, smooth), batch, model, truth)
     if refine and model.prior is not None:
         methods["fusion_refined"] = score(run_fusion(model, batch, refine=True)[0], batch, model, truth)
     return methods
@@ -329,24 +354,27 @@ def evaluate_batch(model: FusionModel, batch: SynthBatch, iterative_steps: int =
 def evaluate(model: FusionModel, views: int = 2, frames: int = 256, seed: int = 0, iterative_steps: int = 300,
              refine: bool = False, errors: ErrorModel = DEFAULT_ERRORS, threads: int | None = None,
              motion: Sequence = (), triangulate: Triangulate | None = None,
-             motion_frames: int | None = None) -> dict:
+             motion_frames: int | None = None, smooth: Smooth | None = None) -> dict:
     """Run the benchmarks; returns ``{"views", "frames", "seed", "methods": {name: metrics}}`` for the
     procedural set and, with ``motion`` (:class:`fusion_model.motion.MotionClip` s), ``"real":
     {clip name: {"frames", "fps", "methods"}}`` and ``"real_mean"`` (metrics averaged over the
     clips, each clip weighted equally). ``motion_frames`` caps each clip's frames (quick runs).
-    See :func:`evaluate_batch` for the methods.
+    ``errors.correlation_s`` applies to the clips (consecutive frames); the procedural set's
+    frames are independent samples. See :func:`evaluate_batch` for the methods.
     """
     if threads:
         torch.set_num_threads(threads)
     batch = benchmark_batch(model, views, frames, seed, errors)
     result = {"views": views, "frames": frames, "seed": seed,
               "methods": evaluate_batch(model, batch, iterative_steps, refine, triangulate)}
+    if errors.correlation_s > 0:
+        result["error_correlation_s"] = errors.correlation_s
     if motion:
         real = {}
         for i, clip in enumerate(motion):
             b = motion_batch(model, clip, views, seed + i, errors, motion_frames)
             real[clip.name] = {"frames": int(b.mask.shape[0]), "fps": b.extras["fps"],
-                               "methods": evaluate_batch(model, b, iterative_steps, refine, triangulate)}
+                               "methods": evaluate_batch(model, b, iterative_steps, refine, triangulate, smooth)}
         result["real"] = real
         names = list(next(iter(real.values()))["methods"])
         result["real_mean"] = {m: {k: float(np.mean([r["methods"][m][k] for r in real.values()]))
@@ -354,5 +382,6 @@ def evaluate(model: FusionModel, views: int = 2, frames: int = 256, seed: int = 
     return result
 
 
-__all__ = ["evaluate", "evaluate_batch", "benchmark_batch", "motion_batch", "run_fusion", "run_single_views",
-           "run_naive", "run_raw_naive_mean", "run_dlt", "run_iterative", "score", "METHODS", "Triangulate"]
+__all__ = ["evaluate", "evaluate_batch", "benchmark_batch", "motion_batch", "run_fusion", "run_fusion_smoothed",
+           "run_single_views", "run_naive", "run_raw_naive_mean", "run_dlt", "run_iterative", "score", "METHODS",
+           "Smooth", "Triangulate"]

@@ -52,7 +52,7 @@ from multiview.capture.layout import packed_path
 from multiview.pipeline import FrameArrays, FusedRows, FusionPipeline
 from multiview.problem_log import MAX_PLACES, ProblemLog, frame_ranges
 from multiview.result import Result
-from multiview.smoothing import DEFAULT_MAX_GAP, DEFAULT_WINDOW_S, smooth_result
+from multiview.smoothing import DEFAULT_MAX_GAP, DEFAULT_WINDOW_S, body_joints_fn, smooth_result
 from multiview.sync import FrameMatch, estimate_offsets, match_frames
 
 WORK_FORMAT = "mvfuse-reconstruct-work-2"  # 2: chunk files name the places of their problems
@@ -569,14 +569,7 @@ class Reconstruction:
     def finish(self, *, keep_work: bool = False, write: bool = True) -> tuple[Result, list[str]]:
         """Track, smooth, write the result; returns it and the problems (one line each, with counts)."""
         raw = self.assemble(self.load_rows())
-        body = self.models.body
-
-        def joints_fn(go: np.ndarray, bp: np.ndarray, betas: np.ndarray, transl: np.ndarray) -> np.ndarray:
-            t = lambda a: torch.as_tensor(np.asarray(a), dtype=body.dtype)  # noqa: E731
-            with torch.no_grad():
-                return body.joints(t(go), t(bp), t(betas), t(transl), rotation="axis_angle").float().numpy()
-
-        result, report = smooth_result(raw, joints_fn, window_s=self.config.smooth_window_s,
+        result, report = smooth_result(raw, body_joints_fn(self.models.body), window_s=self.config.smooth_window_s,
                                        max_gap=self.config.max_gap)
         self.notes.extend(report.problems(result.fps))
         if report.filled_frames:

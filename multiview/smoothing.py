@@ -40,6 +40,17 @@ JointsFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray
 """``(global_orient [N,3], body_pose [N,21,3], betas [N,S], transl [N,3]) -> joints [N,24,3]``:
 axis-angle, world frame, metres (the body model's forward kinematics)."""
 
+
+def body_joints_fn(body) -> JointsFn:
+    """The :data:`JointsFn` of a :class:`fusion_model.body.BodyModel` (float32 out, no autograd)."""
+    def joints(go: np.ndarray, bp: np.ndarray, betas: np.ndarray, transl: np.ndarray) -> np.ndarray:
+        t = lambda a: torch.as_tensor(np.asarray(a), dtype=body.dtype)  # noqa: E731
+        with torch.no_grad():
+            return body.joints(t(go), t(bp), t(betas), t(transl), rotation="axis_angle").float().numpy()
+
+    return joints
+
+
 DEFAULT_WINDOW_S = 0.25
 DEFAULT_MAX_GAP = 5
 POLYORDER = 2
@@ -187,3 +198,26 @@ def smooth_result(
     out = replace(result, valid=valid, filled=filled, global_orient=go, body_pose=bp, betas=betas,
                   transl=transl, joints=joints.astype(np.float32), view_weights=weights)
     return out, SmoothingReport(tuple(gaps))
+
+
+def smooth_track(body, global_orient: torch.Tensor, body_pose: torch.Tensor, betas: torch.Tensor,
+                 transl: torch.Tensor, fps: float, window_s: float = DEFAULT_WINDOW_S
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One person's track, every frame valid, smoothed as :func:`smooth_result` smooths a result
+    (what ``mvfuse reconstruct`` writes): ``global_orient [T, 3, 3]`` world, ``body_pose [T, 21,
+    3, 3]``, ``betas [T, S]``, ``transl [T, 3]`` metres, at ``fps`` -> the same, smoothed (the
+    shape constant). ``body``: the body model (:func:`body_joints_fn`)."""
+    from fusion_model.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+
+    T = global_orient.shape[0]
+    aa = matrix_to_axis_angle(torch.cat([global_orient[:, None], body_pose], dim=1)).detach().float().numpy()
+    track = lambda a: np.asarray(a, dtype=np.float32)[None]  # noqa: E731
+    raw = Result(timestamps=np.arange(T) / fps, camera_names=(), person_ids=np.zeros(1, np.int64),
+                 valid=np.ones((1, T), bool), single_view=np.zeros((1, T), bool), global_orient=track(aa[:, 0]),
+                 body_pose=track(aa[:, 1:]), betas=track(betas.detach()), transl=track(transl.detach()),
+                 joints=np.zeros((1, T, 24, 3), np.float32), view_weights=np.zeros((1, T, 0), np.float32), fps=fps)
+    out, _ = smooth_result(raw, body_joints_fn(body), window_s=window_s)
+    rot = axis_angle_to_matrix(torch.as_tensor(np.concatenate([out.global_orient[0][:, None], out.body_pose[0]], 1)))
+    dt = global_orient.dtype
+    return (rot[:, 0].to(dt), rot[:, 1:].to(dt), torch.as_tensor(out.betas[0], dtype=dt),
+            torch.as_tensor(out.transl[0], dtype=dt))

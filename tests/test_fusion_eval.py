@@ -45,6 +45,8 @@ def test_eval_json_schema_on_a_tiny_run(tmp_path):
     assert "best_view_mpjpe_mm" in r["methods"]["single_view"]
     assert r["methods"]["single_view"]["best_view_mpjpe_mm"] <= r["methods"]["single_view"]["mpjpe_mm"] + 1e-6
     assert -1 <= r["methods"]["fusion"]["weight_error_corr"] <= 1
+    # Smoothed over time only where frames are consecutive (the clip), not on the procedural set.
+    assert "fusion_smoothed" in r["real"]["bend"]["methods"] and "fusion_smoothed" not in r["methods"]
     # The worst frames' error is at least the mean (a percentile near the top of 6 frames).
     assert all(m["mpjpe_p95_mm"] >= m["mpjpe_mm"] for m in r["methods"].values())
 

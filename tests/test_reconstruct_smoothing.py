@@ -103,3 +103,24 @@ def test_zero_window_only_fills(body: BodyModel) -> None:
     keep = valid
     np.testing.assert_allclose(out.transl[0, keep], transl[keep], atol=1e-6)
     np.testing.assert_allclose(out.transl[0, 5], 0.5 * (transl[4] + transl[6]), atol=1e-6)
+
+
+def test_smooth_track_keeps_a_quadratic_track_and_cuts_its_noise(body: BodyModel) -> None:
+    from multiview.smoothing import smooth_track
+
+    T, fps = 60, 30.0
+    t = np.arange(T) / fps
+    rng = np.random.default_rng(0)
+    go = torch.as_tensor(Rotation.from_rotvec(np.tile([0.2, -0.1, 0.3], (T, 1))).as_matrix())
+    bp = torch.as_tensor(Rotation.from_rotvec(rng.normal(0, 0.3, (21, 3))).as_matrix()).expand(T, 21, 3, 3)
+    betas = torch.zeros(T, body.num_betas, dtype=torch.float64)
+    transl = torch.as_tensor(np.stack([0.5 * t, 1.0 - 0.2 * t ** 2, 0.9 + 0 * t], 1))
+    # A Savitzky-Golay filter of order 2 passes constant rotations and a quadratic path unchanged.
+    out = smooth_track(body, go, bp, betas, transl, fps)
+    torch.testing.assert_close(out[0], go, atol=1e-5, rtol=0)
+    torch.testing.assert_close(out[1], bp, atol=1e-5, rtol=0)
+    torch.testing.assert_close(out[3], transl, atol=1e-5, rtol=0)
+    noisy = transl + torch.as_tensor(rng.normal(0, 0.01, (T, 3)))
+    smoothed = smooth_track(body, go, bp, betas + 0.1 * torch.randn(T, body.num_betas, dtype=torch.float64), noisy, fps)
+    assert float((smoothed[3] - transl).norm(dim=-1).mean()) < 0.6 * float((noisy - transl).norm(dim=-1).mean())
+    assert float(smoothed[2].std(0).max()) < 1e-6        # one shape per person

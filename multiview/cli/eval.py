@@ -25,6 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--motion", nargs="+", default=[], metavar="NPZ",
                    help="real-motion clips (files written by 'mvfuse motion import'), scored beside the "
                         "procedural set: every frame in order, one random rig per clip")
+    p.add_argument("--error-correlation", type=float, default=0.0, metavar="SECONDS",
+                   help="time constant of the monocular errors over a clip's frames (default 0: independent per "
+                        "frame; a real estimator's errors persist, e.g. 0.3 or 1): the real clips only, whose "
+                        "frames are consecutive")
     p.add_argument("--motion-frames", type=int, default=None, metavar="N",
                    help="score at most the first N frames of each clip (quick runs)")
     p.add_argument("--refine", action="store_true", help="also score the fusion with the pose-prior refinement")
@@ -64,6 +68,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.views < 1 or args.frames < 1:
         raise ValueError(f"--views and --frames must be >= 1 (got {args.views}, {args.frames})")
+    if not args.error_correlation >= 0:
+        raise ValueError(f"--error-correlation must be >= 0 seconds, got {args.error_correlation}")
+    from dataclasses import replace
+    from functools import partial
+
+    from multiview.smoothing import smooth_track
     from fusion_model.graph_runtime import with_runtime
 
     model = with_runtime(load_fusion_model(args.model, body=args.body), args.runtime)
@@ -72,10 +82,11 @@ def run(args: argparse.Namespace) -> int:
         if c.body_fingerprint is not None and c.body_fingerprint != model.body.fingerprint:
             raise ValueError(f"{p}: key 'body_fingerprint': the clip was fitted to body {c.body_fingerprint}, the "
                              f"model's body is {model.body.fingerprint}; import it again with that body")
-    errors = EMDB_LIKE_ERRORS if args.errors == "emdb" else DEFAULT_ERRORS
+    errors = replace(EMDB_LIKE_ERRORS if args.errors == "emdb" else DEFAULT_ERRORS, correlation_s=args.error_correlation)
     result = evaluate(model, views=args.views, frames=args.frames, seed=args.seed,
                       iterative_steps=args.iterative_steps, refine=args.refine, errors=errors, threads=args.threads,
-                      motion=clips, triangulate=dlt, motion_frames=args.motion_frames)
+                      motion=clips, triangulate=dlt, motion_frames=args.motion_frames,
+                      smooth=partial(smooth_track, model.body))
     if args.json:
         print(json.dumps(result))
         return 0
@@ -84,15 +95,19 @@ def run(args: argparse.Namespace) -> int:
     console = Console(width=max(Console().width, 130))
     console.print(_table(f"procedural set (held out): {args.views} views, {args.frames} frames, seed {args.seed} "
                          f"({args.errors}-like monocular errors)", result["methods"]))
+    over_time = (f", errors persisting {args.error_correlation:g} s" if args.error_correlation
+                 else ", errors independent per frame")
     for name, r in result.get("real", {}).items():
-        console.print(_table(f"real motion '{name}': {r['frames']} frames at {r['fps']:g} fps, {args.views} views",
-                             r["methods"]))
+        console.print(_table(f"real motion '{name}': {r['frames']} frames at {r['fps']:g} fps, {args.views} views"
+                             f"{over_time}", r["methods"]))
     if "real_mean" in result:
         rm = result["real_mean"]
         console.print(_table(f"real motion, mean over {len(result['real'])} clips", rm))
         f, naive, raw = rm["fusion"], rm["raw_naive_mean"], rm["single_view_raw"]
+        fs = rm["fusion_smoothed"]
         console.print(f"real motion: fusion / raw naive mean = {f['mpjpe_mm'] / naive['mpjpe_mm']:.2f}, "
-                      f"fusion / one raw camera = {f['mpjpe_mm'] / raw['mpjpe_mm']:.2f}")
+                      f"fusion / one raw camera = {f['mpjpe_mm'] / raw['mpjpe_mm']:.2f}; smoothed as reconstruct "
+                      f"writes it: {fs['mpjpe_mm'] / naive['mpjpe_mm']:.2f} and {fs['mpjpe_mm'] / raw['mpjpe_mm']:.2f}")
     s, f = result["methods"]["single_view"], result["methods"]["fusion"]
     console.print(f"single view best-of-{args.views} (oracle) MPJPE {s['best_view_mpjpe_mm']:.1f} mm; "
                   f"fusion / mean single view = {f['mpjpe_mm'] / s['mpjpe_mm']:.2f}")
