@@ -16,6 +16,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -75,12 +76,14 @@ def summarise(e: dict) -> dict:
             **({"height_m_max": round(max(e["camera_height_m"].values()), 3)} if "camera_height_m" in e else {})}
 
 
-def run_case(out: Path, cameras: int, motion: str, frames: int, dance_file: Path | None, do_fuse: bool) -> dict:
+def run_case(out: Path, cameras: int, motion: str, frames: int, dance_file: Path | None, do_fuse: bool,
+             error_correlation_s: float = 0.0) -> dict:
     from calib.io import save_rig
     from calib.person import align_rig, calibrate_from_people, rig_errors
     from fusion_model.body import load_body_model
     from multiview.capture import read_capture
     from multiview.person_inputs import person_inputs
+    from fusion_model.synth.errors import DEFAULT_ERRORS
     from multiview.synth_capture import SynthCaptureConfig, synth_capture
 
     kind, seed = MOTIONS[motion]
@@ -88,13 +91,14 @@ def run_case(out: Path, cameras: int, motion: str, frames: int, dance_file: Path
     root = out / name
     body = load_body_model("standin")
     cfg = SynthCaptureConfig(cameras=cameras, frames=frames, seed=seed, layout="packed",
-                             motion=str(dance_file) if kind == "dance" else None)
+                             motion=str(dance_file) if kind == "dance" else None,
+                             errors=replace(DEFAULT_ERRORS, correlation_s=error_correlation_s))
     sc = synth_capture(root, cfg, body)
     H = float(standing_height(sc.truth, body)[0])
     cap = read_capture(root, load_rig=False, progress=False)
     cams, dets, _, _ = person_inputs(cap)  # image size from the capture's rig file (sizes only)
     row = {"case": name, "cameras": cameras, "motion": motion, "frames": frames, "fps": cfg.fps if kind != "dance" else 60,
-           "true_height_m": round(H, 3)}
+           "true_height_m": round(H, 3), "error_correlation_s": error_correlation_s}
     for label, h in (("depth", None), ("height", H)):
         t0 = time.perf_counter()
         res = calibrate_from_people(cams, dets, height_m=h)
@@ -121,6 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--motions", nargs="+", default=list(MOTIONS))
     ap.add_argument("--dance", type=Path, help="the dance clip imported by 'mvfuse motion import' (for motion 'dance')")
     ap.add_argument("--no-fuse", action="store_true", help="skip the fused-MPJPE comparison (reconstruct twice per case)")
+    ap.add_argument("--error-correlation", type=float, default=0.0, metavar="SECONDS",
+                    help="time constant of the monocular errors over the frames (default 0: independent per frame)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     rows = []
@@ -128,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         for m in args.motions:
             if MOTIONS[m][0] == "dance" and args.dance is None:
                 continue
-            rows.append(run_case(args.out, c, m, args.frames, args.dance, not args.no_fuse))
+            rows.append(run_case(args.out, c, m, args.frames, args.dance, not args.no_fuse, args.error_correlation))
             print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps(rows, indent=1))

@@ -55,7 +55,7 @@ def test_shipped_weights_beat_single_view_pose(tmp_path: Path, body, cameras: in
     res = reconstruct(sc.root, tmp_path / "r.npz", progress=False).result
     fused = result_accuracy(res, sc.truth)
     inputs = input_accuracy(sc.root, sc.truth, body)
-    # Measured 19 mm against 65 mm (2 cameras) and 16 mm against 55 mm (4 cameras).
+    # Measured 19.4 mm against 65.4 mm (2 cameras) and 10.8 mm against 50.9 mm (4 cameras).
     assert fused.mpjpe_mm < 0.5 * min(a.mpjpe_mm for a in inputs.values()), (fused, inputs)
     assert fused.root_mm < 0.35 * min(a.root_mm for a in inputs.values())
 
