@@ -80,6 +80,7 @@ def run_case(out: Path, cameras: int, motion: str, frames: int, dance_file: Path
              error_correlation_s: float = 0.0) -> dict:
     from calib.io import save_rig
     from calib.person import align_rig, calibrate_from_people, rig_errors
+    from calib.person_check import split_half_check
     from fusion_model.body import load_body_model
     from multiview.capture import read_capture
     from multiview.person_inputs import person_inputs
@@ -108,6 +109,9 @@ def run_case(out: Path, cameras: int, motion: str, frames: int, dance_file: Path
                                   "warnings": len(res.warnings)}
         if label == "height":
             est = res
+    # The data's own estimate of the error (calib.person_check), against the depth-scale rig's true one.
+    check, _ = split_half_check(cams, dets)
+    row["split_half"] = {"rotation_deg": round(check.rotation_deg, 3), "centre_m": round(check.centre_m, 4)}
     row["board"] = summarise(board_errors(sc.rig, np.random.default_rng(seed)))
     if do_fuse:
         aligned = align_rig(est.rig, sc.rig)

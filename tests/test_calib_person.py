@@ -147,6 +147,18 @@ def test_noise_free_bodies_give_the_rig_exactly():
         PersonDetections(d.points_cam, d.keypoints_px, d.valid, standing_height_m=np.ones(3))
 
 
+def test_split_half_check_of_noise_free_bodies_finds_no_difference():
+    from calib.person_check import split_half_check
+
+    truth = ring_rig(3, radius_m=3.5, spread_deg=200, rng=np.random.default_rng(2))
+    dets, _ = _clean_detections(truth, T=80)
+    check, (a, b) = split_half_check([c.with_pose(np.eye(3), np.zeros(3)) for c in truth], dets)
+    # Each half walks half the circle, exactly seen: both give the true rig, so they agree.
+    assert check.frames == (40, 40) and a.frames_used == b.frames_used == 40
+    assert check.rotation_deg < 0.01 and check.centre_m < 1e-3 and abs(check.scale_ratio - 1) < 1e-3
+    assert check.gravity_deg < 0.01 and set(check.as_dict()) >= {"rotation_deg", "centre_m", "scale_ratio"}
+
+
 def test_a_walk_along_a_line_takes_the_tilt_across_it_from_the_pelvis_over_the_feet():
     """Walking back and forth along a line, foot keypoints a few cm off per frame (as a monocular
     estimator's are) tilt the floor plane through them about the walking direction; the mean
@@ -240,6 +252,25 @@ def test_cli_calibrate_person_writes_the_rig(walking_capture, tmp_path, capsys):
     R, _ = rig.relative_pose(0, 1)
     Rt, _ = walking_capture.rig.relative_pose(0, 1)
     assert rotation_angle_deg(R @ Rt.T) < 2.0  # 200 frames
+
+
+def test_cli_split_half_check_brackets_the_rigs_error(walking_capture, tmp_path, capsys):
+    from calib.io import load_rig
+    from multiview.cli import main
+
+    out = tmp_path / "rig.toml"
+    assert main(["calibrate", "person", str(walking_capture.root), "-o", str(out), "--check", "--json",
+                 "--no-progress"]) == 0
+    check = json.loads(capsys.readouterr().out)["split_half_check"]
+    R, _ = load_rig(out).relative_pose(0, 1)
+    Rt, _ = walking_capture.rig.relative_pose(0, 1)
+    err = rotation_angle_deg(R @ Rt.T)
+    # The whole walk's error (0.74 deg) against the halves' difference (1.74 deg, 150 frames each):
+    # within the quarter-to-all band measured on the benchmark's walks (docs/calibration.md).
+    assert check["frames"] == [150, 150] and 0.25 * check["rotation_deg"] <= err <= check["rotation_deg"], (err, check)
+    assert main(["calibrate", "person", str(walking_capture.root), "-o", str(out), "--check",
+                 "--no-progress"]) == 0
+    assert "split-half check (150 + 150 frames)" in capsys.readouterr().err       # the console reports on stderr
 
 
 def test_two_people_are_associated_across_views(tmp_path):

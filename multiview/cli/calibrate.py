@@ -232,6 +232,15 @@ def _person(args: argparse.Namespace) -> int:
     cams, dets, notes, _ = person_inputs(cap, intrinsics=intr, frames=args.frames, image_sizes=sizes,
                                          image_size=plain[-1] if plain else None)
     res = calibrate_from_people(cams, dets, height_m=args.height, require_all=not args.allow_partial)
+    check, check_error = None, None
+    if args.check:
+        from calib.person import PersonCalibrationError
+        from calib.person_check import split_half_check
+
+        try:
+            check = split_half_check(cams, dets, height_m=args.height, require_all=not args.allow_partial)[0]
+        except PersonCalibrationError as exc:      # the rig stands; only the check could not be made
+            check_error = f"split-half check not possible: {exc}"
     meta = {**res.rig.metadata, "capture": str(args.capture)}
     rig = Rig(res.rig.cameras, res.rig.world_origin, meta)
     fmt = save_rig(rig, args.output)
@@ -240,6 +249,8 @@ def _person(args: argparse.Namespace) -> int:
     out["output"], out["format"] = str(args.output), fmt.name
     if args.figure:
         out["figure"] = str(person_figure(res, args.figure))
+    if args.check:
+        out["split_half_check"] = check.as_dict() if check else {"error": check_error}
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
@@ -263,6 +274,13 @@ def _person(args: argparse.Namespace) -> int:
         con.print(f"[yellow]{n}: not calibrated: {why}[/yellow]")
     for w in res.warnings:
         con.print(f"[yellow]warning: {w}[/yellow]")
+    if check is not None:
+        con.print(f"split-half check ({check.frames[0]} + {check.frames[1]} frames): the halves' rigs differ by up to "
+                  f"{check.rotation_deg:.2f} deg (relative rotation) and {100 * check.centre_m:.1f} cm (centres); the "
+                  f"whole walk's rig was off by a quarter to all of that on synthetic walks (docs/calibration.md): "
+                  f"if that is more than you can accept, walk longer through the volume or use a board")
+    elif check_error:
+        con.print(f"[yellow]{check_error}[/yellow]")
     con.print(f"adjustment: {res.initial_rms_px:.2f} -> {res.rms_px:.2f} px in {res.ba_seconds:.1f} s; wrote "
               f"{args.output} ({fmt.name})" + (f" and {args.figure}" if args.figure else ""))
     return 0
@@ -328,6 +346,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="image size when the capture has no media (per camera, or one for all)")
     pp.add_argument("--allow-partial", action="store_true",
                     help="write the connected cameras even if some cannot be connected (default: error)")
+    pp.add_argument("--check", action="store_true",
+                    help="also calibrate the two halves of the walk apart and report how far their rigs differ: 1-4x "
+                         "the whole rig's error on synthetic walks, whatever the estimator's errors (docs/calibration.md; "
+                         "doubles the time)")
     pp.add_argument("--json", action="store_true", help="print the result (per-camera RMS, poses, scale, warnings) as JSON")
     pp.add_argument("--figure", type=Path, metavar="PNG", help="save a figure of the rig with the person's trajectory")
     pp.add_argument("--no-progress", action="store_true", help="no progress bars")
