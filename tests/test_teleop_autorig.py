@@ -121,6 +121,13 @@ def test_live_calibration_then_fusion(walking_capture, tmp_path):
     assert abs(e["scale"] - 1) < 0.05, e
     # 1.05 deg measured (the offline calibration of the same walk: 1.1; the torso-axis rule before: 2.2).
     assert e["gravity_deg"] < 1.5, e
+    # Then the window's split-half check on the same thread: halves close (errors independent per
+    # frame: 1.7 deg offline on this walk), no rig_auto_uncertain fault.
+    from multiview.teleop.autorig import CHECK_WARN_DEG
+
+    live.wait(120)
+    assert live.check is not None and 0 < live.check.rotation_deg < CHECK_WARN_DEG, live.check
+    assert "rig_auto_uncertain" not in rt.stats.faults.counts
     # The stream: single-view bodies from camera 0 before, fused bodies after the switch.
     with_people = [r for r in got if r.message.people]
     before = [r for r in with_people if r.recv_time < switched[0]]

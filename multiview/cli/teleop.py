@@ -158,7 +158,8 @@ def _run(args: argparse.Namespace) -> int:
         cal = live.done
         summary["rig_auto"] = None if cal is None else {
             "path": None if cal.path is None else str(cal.path), "fused": live.calibrated is not None,
-            "frame_sets": cal.frame_sets, "calibration_s": cal.seconds, **cal.result.as_dict()}
+            "frame_sets": cal.frame_sets, "calibration_s": cal.seconds, **cal.result.as_dict(),
+            "split_half_check": None if live.check is None else live.check.as_dict()}
         if cal is None:
             print("mvfuse teleop: --rig auto: the run ended before the rig was calibrated (all bodies were "
                   "single-view); see the faults for why", file=sys.stderr)

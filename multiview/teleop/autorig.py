@@ -12,7 +12,11 @@ a body from one camera, docs/stream_schema.md), in a provisional world: camera 0
 that body and x toward camera 0 -- the calibrated world's own construction, so the switch moves the
 world by the person calibration's tilt and the first body's offset from the mean position only.
 A failed calibration (too little motion, cameras that never see the person together) is counted
-as the ``rig_auto_failed`` fault with its reason and collection starts over.
+as the ``rig_auto_failed`` fault with its reason and collection starts over. Once the rig is in
+use, the same thread calibrates the window's two halves apart (``calib.person_check``, the check
+of ``mvfuse calibrate person --check``): halves more than :data:`CHECK_WARN_DEG` apart are the
+``rig_auto_uncertain`` fault (an estimator whose errors persist leaves 10 s of walking several
+degrees off, docs/calibration.md: collect longer, ``--rig auto:30``, or use a board).
 
 Memory: the views of the collection window are kept (MHR meshes: about 0.2 MB per person and
 camera frame, 130 MB for 10 s of two cameras at 30 fps), and released after the calibration.
@@ -38,12 +42,18 @@ from multiview.teleop.schema import PersonState
 if TYPE_CHECKING:
     from calib import Rig
     from calib.person import PersonCalibration
+    from calib.person_check import SplitHalfCheck
     from multiview.capture import Capture
     from multiview.person_inputs import ImageSize
     from multiview.teleop.matching import FrameSet
     from multiview.teleop.stats import RuntimeStats
 
 log = logging.getLogger("mvfuse.teleop")
+
+CHECK_WARN_DEG = 3.0
+"""Halves of the window whose rigs differ by more (worst relative rotation, degrees) are reported:
+with independent errors 10 s of walking gave halves 1.1-2.3 deg apart, with errors persisting
+0.5 s 4.0-11.1 deg (``benchmarks/person_calib.py``, docs/calibration.md)."""
 
 
 @dataclass(frozen=True)
@@ -133,6 +143,8 @@ class LiveCalibration:
         self._ready: tuple[CalibratedRig, FuseFn] | None = None
         self._thread: threading.Thread | None = None
         self.calibrated: CalibratedRig | None = None
+        self.check: SplitHalfCheck | None = None
+        """The window's split-half check, once done (after the rig is ready)."""
         self.last_fused = False
         """Whether the latest call fused with the calibrated rig (else: provisional single-view bodies)."""
 
@@ -180,7 +192,7 @@ class LiveCalibration:
 
     def _calibrate(self, window: list[tuple[float, list[list[View]]]]) -> None:
         try:
-            cal = self.calibrate(window)
+            cal, inputs = self._calibrate_window(window)
             ready = (cal, self.engine.fuse_fn(cal.rig))
         except Exception as exc:  # noqa: BLE001 - any failure: report it and collect a new window
             if self.stats is not None:
@@ -188,6 +200,22 @@ class LiveCalibration:
             self._thread = None
             return
         self._ready = ready
+        self._check(*inputs)
+
+    def _check(self, cams, dets) -> None:  # noqa: ANN001 - calib cameras and PersonDetections
+        """The split-half check of a calibrated window (module doc), after the rig is in use."""
+        from calib.person_check import split_half_check
+
+        try:
+            self.check = split_half_check(cams, dets, height_m=self.auto.height_m, require_all=True)[0]
+        except Exception as exc:  # noqa: BLE001 - the rig stands; only the check could not be made
+            log.warning("rig auto: split-half check not possible: %s", exc)
+            return
+        if self.check.rotation_deg > CHECK_WARN_DEG and self.stats is not None:
+            self.stats.faults.report(
+                "rig_auto_uncertain", f"the window's halves give rigs {self.check.rotation_deg:.1f} deg and "
+                f"{100 * self.check.centre_m:.0f} cm apart: the rig may be off by degrees; collect longer "
+                f"(--rig auto:30) or calibrate with a board")
 
     def calibrate(self, window: Sequence[tuple[float, Sequence[Sequence[View]]]]) -> CalibratedRig:
         """Calibrate from a window of frame sets (``(timestamp, views per camera)``) and write the rig.
@@ -196,6 +224,10 @@ class LiveCalibration:
             calib.person.PersonCalibrationError: the person cannot calibrate the cameras (the reason
                 says why); ValueError: the inputs lack what the calibration needs (image size, ...).
         """
+        return self._calibrate_window(window)[0]
+
+    def _calibrate_window(self, window):  # noqa: ANN001, ANN202
+        """:meth:`calibrate`, and the calibration's inputs (cameras, detections) for the check."""
         from calib.io import save_rig
         from calib.person import calibrate_from_people
         from calib.rig import Rig
@@ -215,7 +247,7 @@ class LiveCalibration:
             path = Path(self.auto.output)
             path.parent.mkdir(parents=True, exist_ok=True)
             save_rig(rig, path)
-        return CalibratedRig(rig, res, path, len(window), tuple(notes), time.perf_counter() - t0)
+        return CalibratedRig(rig, res, path, len(window), tuple(notes), time.perf_counter() - t0), (cams, dets)
 
     def _single_view(self, views: Sequence[Sequence[View]], timestamp: float) -> list[PersonState]:
         v0 = list(views[0]) if views else []
