@@ -268,9 +268,10 @@ def test_cli_split_half_check_brackets_the_rigs_error(walking_capture, tmp_path,
     # The whole walk's error (0.74 deg) against the halves' difference (1.74 deg, 150 frames each):
     # within the quarter-to-all band measured on the benchmark's walks (docs/calibration.md).
     assert check["frames"] == [150, 150] and 0.25 * check["rotation_deg"] <= err <= check["rotation_deg"], (err, check)
-    assert main(["calibrate", "person", str(walking_capture.root), "-o", str(out), "--check",
+    # The console's line (on stderr), on fewer frames to keep the suite short.
+    assert main(["calibrate", "person", str(walking_capture.root), "-o", str(out), "--check", "--frames", "0:200",
                  "--no-progress"]) == 0
-    assert "split-half check (150 + 150 frames)" in capsys.readouterr().err       # the console reports on stderr
+    assert "split-half check (100 + 100 frames)" in capsys.readouterr().err
 
 
 def test_two_people_are_associated_across_views(tmp_path):
