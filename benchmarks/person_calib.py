@@ -82,9 +82,9 @@ def run_case(out: Path, cameras: int, motion: str, frames: int, dance_file: Path
     from calib.person import align_rig, calibrate_from_people, rig_errors
     from calib.person_check import split_half_check
     from fusion_model.body import load_body_model
+    from fusion_model.synth.errors import DEFAULT_ERRORS
     from multiview.capture import read_capture
     from multiview.person_inputs import person_inputs
-    from fusion_model.synth.errors import DEFAULT_ERRORS
     from multiview.synth_capture import SynthCaptureConfig, synth_capture
 
     kind, seed = MOTIONS[motion]

@@ -17,7 +17,7 @@ rig good to a degree from one off by several.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
@@ -50,11 +50,8 @@ class SplitHalfCheck:
 
 
 def _frames(det: PersonDetections, sl: slice) -> PersonDetections:
-    """``det`` restricted to the timeline frames ``sl``."""
-    take = lambda a: None if a is None else a[sl]  # noqa: E731
-    return replace(det, points_cam=det.points_cam[sl], keypoints_px=det.keypoints_px[sl], valid=det.valid[sl],
-                   surface_cam=take(det.surface_cam), keypoint_valid=take(det.keypoint_valid),
-                   standing_height_m=take(det.standing_height_m))
+    """``det`` restricted to the timeline frames ``sl`` (every field is per frame, first axis)."""
+    return replace(det, **{f.name: getattr(det, f.name)[sl] for f in fields(det) if getattr(det, f.name) is not None})
 
 
 def split_half_check(cameras: Sequence[Camera], detections: Mapping[str, PersonDetections],

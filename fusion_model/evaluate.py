@@ -42,6 +42,7 @@ import torch
 
 from fusion_model.canonical import hip_yaw, yaw_rotation
 from fusion_model.frames import world_from_smpl
+from fusion_model.fused_body import FusedBody
 from fusion_model.fusion import FusionModel
 from fusion_model.metrics import (acceleration_error, mpjpe, orientation_error_deg, pa_mpjpe, pve, root_error,
                                   world_joint_error)
@@ -126,21 +127,23 @@ def _from_fused(model: FusionModel, fused, seconds: float) -> Prediction:
 
 
 @torch.no_grad()
-def run_fusion(model: FusionModel, batch: SynthBatch, refine: bool = False) -> tuple[Prediction, torch.Tensor]:
-    """The learned fusion on all views; returns the prediction and the view weights ``[F, V]``."""
+def run_fusion(model: FusionModel, batch: SynthBatch, refine: bool = False) -> tuple[Prediction, FusedBody]:
+    """The learned fusion on all views; returns the prediction and the fused body itself (its
+    parameters, ``view_weights [F, V]``)."""
     fused, s = _timed(lambda: model.fuse_world(batch.points, batch.R, batch.t, batch.mask, refine=refine))
-    return _from_fused(model, fused, s), fused.view_weights
+    return _from_fused(model, fused, s), fused
 
 
 @torch.no_grad()
-def run_fusion_smoothed(model: FusionModel, batch: SynthBatch, smooth: Smooth) -> Prediction:
-    """The fusion on a clip's consecutive frames, then ``smooth`` over time (``batch.extras["fps"]``)."""
+def run_fusion_smoothed(model: FusionModel, fusion: Prediction, fused: FusedBody, fps: float,
+                        smooth: Smooth) -> Prediction:
+    """A clip's fusion (:func:`run_fusion`: its prediction and fused body, consecutive frames at
+    ``fps``) smoothed over time by ``smooth``; its time is the fusion's plus the smoothing's."""
     def go():
-        f = model.fuse_world(batch.points, batch.R, batch.t, batch.mask)
-        go_, bp, betas, transl = smooth(f.global_orient, f.body_pose, f.betas, f.transl, batch.extras["fps"])
+        go_, bp, betas, transl = smooth(fused.global_orient, fused.body_pose, fused.betas, fused.transl, fps)
         return model.body(go_, bp, betas, transl), go_
     (posed, go_), s = _timed(go)
-    return Prediction(posed.joints, posed.vertices, go_, s)
+    return Prediction(posed.joints, posed.vertices, go_, fusion.seconds + s)
 
 
 @torch.no_grad()
@@ -328,7 +331,8 @@ def evaluate_batch(model: FusionModel, batch: SynthBatch, iterative_steps: int =
     per_view = torch.stack([_per_frame_mpjpe(p, truth) for p in singles], 1)       # [F, V]
     single = {k: float(np.mean([s[k] for s in s_scores])) for k in s_scores[0]}
     single["best_view_mpjpe_mm"] = 1000 * float(per_view.min(1).values.mean())
-    fusion_pred, weights = run_fusion(model, batch)
+    fusion_pred, fused = run_fusion(model, batch)
+    weights = fused.view_weights
     fusion = score(fusion_pred, batch, model, truth)
     if views > 1:
         w = weights - weights.mean(1, keepdim=True)
@@ -345,7 +349,8 @@ def evaluate_batch(model: FusionModel, batch: SynthBatch, iterative_steps: int =
         methods["iterative"] = score(run_iterative(model, batch, steps=iterative_steps), batch, model, truth)
     methods["fusion"] = fusion
     if smooth is not None and "fps" in batch.extras:
-        methods["fusion_smoothed"] = score(run_fusion_smoothed(model, batch, smooth), batch, model, truth)
+        methods["fusion_smoothed"] = score(run_fusion_smoothed(model, fusion_pred, fused, batch.extras["fps"], smooth),
+                                           batch, model, truth)
     if refine and model.prior is not None:
         methods["fusion_refined"] = score(run_fusion(model, batch, refine=True)[0], batch, model, truth)
     return methods

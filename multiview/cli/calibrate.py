@@ -231,14 +231,15 @@ def _person(args: argparse.Namespace) -> int:
     plain = [s for s in args.image_size or [] if "=" not in s]
     cams, dets, notes, _ = person_inputs(cap, intrinsics=intr, frames=args.frames, image_sizes=sizes,
                                          image_size=plain[-1] if plain else None)
-    res = calibrate_from_people(cams, dets, height_m=args.height, require_all=not args.allow_partial)
+    settings = {"height_m": args.height, "require_all": not args.allow_partial}   # the check calibrates alike
+    res = calibrate_from_people(cams, dets, **settings)
     check, check_error = None, None
     if args.check:
         from calib.person import PersonCalibrationError
         from calib.person_check import split_half_check
 
         try:
-            check = split_half_check(cams, dets, height_m=args.height, require_all=not args.allow_partial)[0]
+            check = split_half_check(cams, dets, **settings)[0]
         except PersonCalibrationError as exc:      # the rig stands; only the check could not be made
             check_error = f"split-half check not possible: {exc}"
     meta = {**res.rig.metadata, "capture": str(args.capture)}

@@ -60,22 +60,21 @@ def _table(title: str, methods: dict):
 
 
 def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+    from functools import partial
+
     from calib.triangulate import dlt
     from fusion_model import load_fusion_model
     from fusion_model.evaluate import evaluate
+    from fusion_model.graph_runtime import with_runtime
     from fusion_model.motion import load_motion_clip
     from fusion_model.synth.errors import DEFAULT_ERRORS, EMDB_LIKE_ERRORS
+    from multiview.smoothing import smooth_track
 
     if args.views < 1 or args.frames < 1:
         raise ValueError(f"--views and --frames must be >= 1 (got {args.views}, {args.frames})")
     if not args.error_correlation >= 0:
         raise ValueError(f"--error-correlation must be >= 0 seconds, got {args.error_correlation}")
-    from dataclasses import replace
-    from functools import partial
-
-    from multiview.smoothing import smooth_track
-    from fusion_model.graph_runtime import with_runtime
-
     model = with_runtime(load_fusion_model(args.model, body=args.body), args.runtime)
     clips = [load_motion_clip(p) for p in args.motion]
     for c, p in zip(clips, args.motion):

@@ -207,7 +207,7 @@ class LiveCalibration:
         from calib.person_check import split_half_check
 
         try:
-            self.check = split_half_check(cams, dets, height_m=self.auto.height_m, require_all=True)[0]
+            self.check = split_half_check(cams, dets, **self._settings)[0]
         except Exception as exc:  # noqa: BLE001 - the rig stands; only the check could not be made
             log.warning("rig auto: split-half check not possible: %s", exc)
             return
@@ -216,6 +216,11 @@ class LiveCalibration:
                 "rig_auto_uncertain", f"the window's halves give rigs {self.check.rotation_deg:.1f} deg and "
                 f"{100 * self.check.centre_m:.0f} cm apart: the rig may be off by degrees; collect longer "
                 f"(--rig auto:30) or calibrate with a board")
+
+    @property
+    def _settings(self) -> dict[str, object]:
+        """``calibrate_from_people``'s settings, the same for the rig and its check."""
+        return {"height_m": self.auto.height_m, "require_all": True}
 
     def calibrate(self, window: Sequence[tuple[float, Sequence[Sequence[View]]]]) -> CalibratedRig:
         """Calibrate from a window of frame sets (``(timestamp, views per camera)``) and write the rig.
@@ -236,7 +241,7 @@ class LiveCalibration:
         t0 = time.perf_counter()
         cap = window_capture(self.cameras, self.topology, window)
         cams, dets, notes, _ = person_inputs(cap, intrinsics=self.intrinsics, image_sizes=self.image_sizes)
-        res = calibrate_from_people(cams, dets, height_m=self.auto.height_m, require_all=True)
+        res = calibrate_from_people(cams, dets, **self._settings)
         for w in res.warnings:
             log.warning("rig auto: %s", w)
         span = window[-1][0] - window[0][0]
