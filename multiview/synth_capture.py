@@ -62,6 +62,9 @@ class SynthCaptureConfig:
     Attributes:
         cameras: number of cameras (1-8). people: number of people. frames: frames per camera.
         fps: frame rate. seed: random seed (the same seed gives the same capture).
+        error_seed: seed of the monocular errors' draws alone; ``None``: derived from ``seed``. A
+            different one keeps the rig, the motion and the person and draws the errors anew (the
+            spread of an accuracy over error draws).
         scenario: ``"spread"`` or ``"crossing"`` (two people walking past each other).
         errors: the monocular error model (``fusion_model.synth.errors``).
         clock_offsets: camera index -> seconds its clock is ahead of the true time.
@@ -80,6 +83,7 @@ class SynthCaptureConfig:
     frames: int = 90
     fps: float = 30.0
     seed: int = 0
+    error_seed: int | None = None
     scenario: str = "spread"
     errors: ErrorModel = DEFAULT_ERRORS
     clock_offsets: dict[int, float] = field(default_factory=dict)
@@ -262,7 +266,7 @@ def synth_capture(out: str | Path, config: SynthCaptureConfig = SynthCaptureConf
     cfg = config
     body = body or load_body_model("standin")
     rng = np.random.default_rng(cfg.seed)
-    gen = torch.Generator().manual_seed(cfg.seed + 104729)
+    gen = torch.Generator().manual_seed(cfg.seed + 104729 if cfg.error_seed is None else cfg.error_seed)
     P, T, C, S = cfg.people, cfg.frames, cfg.cameras, body.num_betas
     go, bp, xy = _motions(cfg, rng)
     betas = np.clip(rng.normal(0, 1.0, (P, min(S, 10))), -2.5, 2.5)

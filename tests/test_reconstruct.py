@@ -211,3 +211,20 @@ def test_cli_synth_then_reconstruct_many_recordings(tmp_path: Path, weights: str
     assert [Path(s["result"]).name for s in many] == ["rec1.npz", "rec2.npz"]
     first = load_result(tmp_path / "many" / "rec1.npz")
     np.testing.assert_allclose(first.joints, load_result(tmp_path / "one.npz").joints, atol=1e-5)
+
+
+def test_error_seed_redraws_the_errors_and_keeps_the_rig_motion_and_person(tmp_path: Path, body) -> None:
+    from multiview.capture import read_capture
+
+    def make(name: str, error_seed: int | None):
+        cfg = SynthCaptureConfig(cameras=2, frames=6, seed=1, layout="packed", error_seed=error_seed)
+        sc = synth_capture(tmp_path / name, cfg, body)
+        return sc, read_capture(sc.root, load_rig=False, progress=False).tracks["cam0"].cam_t
+
+    a, ta = make("a", None)
+    b, tb = make("b", None)
+    c, tc = make("c", 7)
+    assert np.array_equal(ta, tb)  # None: the errors come from the seed, as before
+    assert np.allclose(a.rig.centers, c.rig.centers) and np.array_equal(a.truth.joints, c.truth.joints)
+    assert np.array_equal(a.truth.betas, c.truth.betas)
+    assert np.abs(ta - tc).max() > 1e-3  # the predictions differ: new error draws
