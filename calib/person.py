@@ -15,14 +15,16 @@ that every camera sees at once. Pipeline (intrinsics given; poses ``cam_from_wor
 2. **Camera graph.** A maximum spanning tree over the pairs (weight: frames that agree) gives the
    first poses (``calib.extrinsics.spanning_tree``, the board calibration's own); cameras that never
    see a person at the same time as the main group are reported with the reason.
-3. **Bundle adjustment** (pycolmap / Ceres, Cauchy loss) over the 2D keypoints: one 3D point per
-   keypoint per person per frame, all camera poses free but the reference, intrinsics fixed;
-   observations far off after the first pass are dropped and the adjustment re-run.
+3. **Adjustment** (:func:`adjust_with_bodies`, Cauchy loss) over the 2D keypoints and the
+   monocular bodies' shape: one 3D point per keypoint per person per frame, all camera poses free
+   but the reference, intrinsics fixed; two passes, the second with each keypoint's noise level
+   re-measured at the first's optimum (``refine="colmap"``: pycolmap's 2D-only adjustment).
 4. **Scale** from the predictions' own depth (median ratio of monocular to triangulated depth), or
    from a known standing height: the person's height in the rig's units from the triangulated bone
    lengths and the predictions' own height-to-bones ratio (``calib.person_height``).
 5. **World frame** from the body (``calib.person_world``): z up from the floor plane through the
-   feet over time (for a walk along a line: the floor's tilt along the walk, across it the tilt
+   soles' contact points over time (the lowest surface point of the lower foot, from the
+   monocular surfaces; for a walk along a line: the floor's tilt along the walk, across it the tilt
    that puts the mean pelvis over the mean of the feet; the torso's axis when the feet do not
    span a plane), floor at z = 0 (lowest surface point under the
    feet when surface points are given), origin under the person's mean position, x toward camera 0
@@ -35,6 +37,7 @@ This module knows no body model: keypoints are plain arrays, and the few body pa
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -540,6 +543,101 @@ class PersonCalibration:
                 "bundle_adjustment_s": self.ba_seconds, "cameras": cams}
 
 
+def _surface_offsets(persons: list[tuple[int, list[tuple[int, int]]]], detections: Sequence[PersonDetections],
+                     poses: Sequence[Pose], keypoints: Sequence[int], direction: np.ndarray,
+                     radius_m: float = 0.25) -> np.ndarray | None:
+    """Per row and keypoint, the vector from the keypoint to its part's surface point farthest along
+    ``direction``: the lowest point of a foot (the floor contact), the top of the head.
+
+    Why the soles' surface and not their joints: the foot touches the floor at its lowest surface
+    point, and a joint's height above the floor changes with the foot's pitch (on the CMU dance the
+    toe joints range over 8 cm); where the pitch goes with the place, a plane through the joints
+    tilts (1.1 deg on the dance's error-free capture, 0.8 through the lowest surface points). The
+    offset comes from each view's monocular body (the shape of its foot is good, its depth is not
+    needed), turned into the reference orientation; the median over the row's views. A part's
+    vertices are those nearer its keypoint than the others' in ``keypoints``, within ``radius_m``;
+    which one is farthest along ``direction`` hardly depends on a degree of it.
+
+    Returns:
+        ``(N, len(keypoints), 3)`` metres, NaN where no view has a surface; ``None`` when no
+        detection has one.
+    """
+    if all(d.surface_cam is None for d in detections):
+        return None
+    ks = np.asarray(keypoints)
+    out = np.full((len(persons), len(ks), 3), np.nan)
+    for pi, (t, members) in enumerate(persons):
+        per_view = []
+        for ci, s in members:
+            d = detections[ci]
+            if d.surface_cam is None:
+                continue
+            R = poses[ci][0]
+            S, kp = d.surface_cam[t, s], d.points_cam[t, s, ks]
+            dist = np.linalg.norm(S[:, None] - kp[None], axis=-1)  # (V, len(ks))
+            part, h = np.argmin(dist, axis=1), S @ (R @ direction)
+            off = np.full((len(ks), 3), np.nan)
+            for j in range(len(ks)):
+                mine = np.flatnonzero((part == j) & (dist[:, j] < radius_m))
+                if mine.size and d.keypoint_valid[t, s, ks[j]]:
+                    off[j] = (S[mine[np.argmax(h[mine])]] - kp[j]) @ R
+            per_view.append(off)
+        if per_view:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # a part no view has
+                out[pi] = np.nanmedian(np.stack(per_view), axis=0)
+    return out
+
+
+def merge_split_people(persons: list[tuple[int, list[tuple[int, int]]]], detections: Sequence[PersonDetections],
+                       cameras: Sequence[Camera], pelvis_keypoint: int, max_m: float = 0.3
+                       ) -> list[tuple[int, list[tuple[int, int]]]]:
+    """One person per place: a frame's clusters whose cameras differ and whose pelvises meet are merged.
+
+    The pairwise inlier tests reject a match whose monocular relative pose is far from the pair's
+    medoid (a large depth or rotation error in one view), so one person's views can fall into two
+    clusters of one frame, each consistent on its own. Counted as two people, they turn the
+    one-person rules (the height from the bone chain, the lower foot over neighbouring frames) off
+    for the whole capture: on the benchmark's 4-camera dance, 2 of 6 error draws had one such frame,
+    and their ``--height`` scale came from the head top, 1.7 and 2.3 % off (0.1-0.5 % merged;
+    ``benchmarks/person_calib.py --error-draws``). Two people's
+    pelvises cannot be closer than about their own width, so clusters with disjoint cameras whose
+    pelvises, triangulated from the first poses, lie within ``max_m`` are the same person.
+
+    Args:
+        persons: per cluster ``(frame, [(camera index, detection slot), ...])``, sorted by frame.
+        detections: per camera index, its detections. cameras: per camera index, the first poses.
+        pelvis_keypoint: the keypoint triangulated to place each cluster.
+        max_m: merge distance, in the first poses' unit (metres).
+
+    Returns:
+        The clusters, merged, in the same order.
+    """
+    px = np.full((len(cameras), len(persons), 2), np.nan)
+    for pi, (t, members) in enumerate(persons):
+        for ci, s in members:
+            if detections[ci].keypoint_valid[t, s, pelvis_keypoint]:
+                px[ci, pi] = detections[ci].keypoints_px[t, s, pelvis_keypoint]
+    where = triangulate(list(cameras), px).points
+    out: list[tuple[int, list[tuple[int, int]]]] = []
+    start = 0
+    for end in range(1, len(persons) + 1):
+        if end < len(persons) and persons[end][0] == persons[start][0]:
+            continue
+        merged: list[tuple[list[tuple[int, int]], np.ndarray]] = []
+        for pi in range(start, end):
+            members, X = persons[pi][1], where[pi]
+            for m in merged:
+                if {c for c, _ in m[0]}.isdisjoint(c for c, _ in members) and np.linalg.norm(m[1] - X) <= max_m:
+                    m[0].extend(members)
+                    break
+            else:
+                merged.append((list(members), X))
+        out.extend((persons[start][0], sorted(m)) for m, _ in merged)
+        start = end
+    return out
+
+
 def _unconnected(names: Sequence[str], group: Sequence[str], dets: Mapping[str, PersonDetections],
                  pairs: Mapping[tuple[str, str], PairEstimate | None]) -> dict[str, str]:
     out = {}
@@ -668,6 +766,8 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
     Kp = next(iter(K))
     cams = [by_name[n] for n in group]
     poses0 = [cam_from_ref[n] for n in group]
+    persons = merge_split_people(persons, [detections[n] for n in group],
+                                 [c.with_pose(*p) for c, p in zip(cams, poses0)], pelvis_keypoint)
 
     # First 3D points: the monocular keypoints of every view in the reference frame, averaged.
     pts0 = np.zeros((len(persons), Kp, 3))
@@ -779,44 +879,33 @@ def calibrate_from_people(cameras: Sequence[Camera], detections: Mapping[str, Pe
 
     # -- world frame: up from the feet (floor plane) or the torso ---------------------------------
     feet = [k for k in foot_keypoints if k < Kp]
+    soles = [k for k in floor_keypoints if k < Kp]
+    up_settings = dict(floor_keypoints=soles, foot_keypoints=feet, pelvis_keypoint=pelvis_keypoint,
+                       neck_keypoint=neck_keypoint, min_floor_spread_m=min_floor_spread_m, use_both_feet=use_both_feet,
+                       across_walk=across_walk, min_walk_width_m=min_walk_width_m,
+                       frames=np.array([t for t, _ in persons]))
     try:
-        up, up_source = world_up(P3, ok3, floor_keypoints=[k for k in floor_keypoints if k < Kp], foot_keypoints=feet,
-                                 pelvis_keypoint=pelvis_keypoint, neck_keypoint=neck_keypoint,
-                                 min_floor_spread_m=min_floor_spread_m, use_both_feet=use_both_feet,
-                                 across_walk=across_walk, min_walk_width_m=min_walk_width_m,
-                                 frames=np.array([t for t, _ in persons]))
+        up, up_source = world_up(P3, ok3, **up_settings)
+        # Again on the soles' contact points, found below the feet along that first up.
+        offsets = _surface_offsets(persons, [detections[n] for n in group], poses, soles, -up)
+        if offsets is not None:
+            up, up_source = world_up(P3, ok3, **up_settings, sole_offsets=offsets)
     except CalibrationError as exc:
         raise PersonCalibrationError(str(exc)) from exc
     # -- floor height and standing height ------------------------------------------------------------
-    floor_h, top_h = [], []
-    for pi, (t, members) in enumerate(persons):
-        fk = [k for k in feet if ok3[pi, k]]
-        offs_low, offs_top = [], []
-        for ci, s in members:
-            d = detections[group[ci]]
-            if d.surface_cam is None:
-                continue
-            R_wc = poses[ci][0].T  # mono body in world orientation (its own translation is not used)
-            S_w = d.surface_cam[t, s] @ R_wc.T
-            J_w = d.points_cam[t, s] @ R_wc.T
-            if fk:
-                k_low = fk[int(np.argmin(P3[pi, fk] @ up))]
-                near = np.linalg.norm(d.surface_cam[t, s] - d.points_cam[t, s, k_low], axis=1) < 0.25
-                if near.any():
-                    offs_low.append((S_w[near] @ up).min() - J_w[k_low] @ up)
-            if ok3[pi, head_keypoint]:
-                near = np.linalg.norm(d.surface_cam[t, s] - d.points_cam[t, s, head_keypoint], axis=1) < 0.25
-                if near.any():
-                    offs_top.append((S_w[near] @ up).max() - J_w[head_keypoint] @ up)
-        if fk:
-            low_foot = float((P3[pi, fk] @ up).min())
-            floor_h.append(low_foot + (np.median(offs_low) if offs_low else 0.0))
-        if ok3[pi, head_keypoint]:
-            top_h.append(float(P3[pi, head_keypoint] @ up) + (np.median(offs_top) if offs_top else 0.0))
-        elif fk:
-            top_h.append(np.nan)
-    floor = float(np.median(floor_h)) if floor_h else float(np.min(P3[ok3] @ up))
-    frame_heights = np.array(top_h) - floor if top_h and floor_h else np.zeros(0)
+    # Floor: per row the lower sole's contact point (no surfaces: the lowest foot keypoint), median.
+    contact = (P3[:, soles] + offsets) @ up if offsets is not None else np.full((len(P3), len(soles)), np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a row without contact points
+        floor_h = np.nanmin(contact, axis=1)
+    lowest_key = np.where(ok3[:, feet], P3[:, feet] @ up, np.inf).min(1) if feet else np.full(len(P3), np.inf)
+    floor_h = np.where(np.isfinite(floor_h), floor_h, lowest_key)
+    floor_h = floor_h[np.isfinite(floor_h)]
+    head_off = _surface_offsets(persons, [detections[n] for n in group], poses, [head_keypoint], up)
+    top_h = P3[:, head_keypoint] @ up + (np.nan_to_num(head_off[:, 0] @ up) if head_off is not None else 0.0)
+    top_h = top_h[ok3[:, head_keypoint]]
+    floor = float(np.median(floor_h)) if floor_h.size else float(np.min(P3[ok3] @ up))
+    frame_heights = top_h - floor if top_h.size and floor_h.size else np.zeros(0)
     est_height = float(np.nanpercentile(frame_heights, height_percentile)) if frame_heights.size else float("nan")
     height_source = "head top"
     one_person = max(np.bincount([p[0] for p in persons])) == 1

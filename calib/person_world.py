@@ -1,14 +1,17 @@
 """The world's up direction from people's triangulated keypoints (``calib.person``'s world frame).
 
-Up is the normal of the floor the feet touch over time: per frame the lower sole keypoint (judged
-over the neighbouring frames, :func:`_lower_sole`) stands on it, and a plane through those over
-time (refit on both feet where both are near it) gives the floor. For a walk along a line the
+Up is the normal of the floor the feet touch over time: per frame the lower sole (its contact
+point, the lowest surface point of the foot when the monocular surfaces are given, else its
+keypoint; judged over the neighbouring frames and along the floor, :func:`_lower_sole`) stands on
+it, and a plane through those over time (refit on both feet where both are near it) gives the
+floor. For a walk along a line the
 plane, through the lower sole only, keeps only its tilt along the walk; across it, up tilts so the
 mean pelvis stands over the mean of the feet (see :func:`world_up`). With no spread of the feet at
 all, the torso's mean axis (posture-dependent: a few degrees).
 
 Input: one row of triangulated keypoints per person and frame, in any Euclidean frame (the
-reference camera's, metres); output: a unit up vector in that frame and where it came from.
+reference camera's, metres), and optionally each sole's offset to its contact point; output: a
+unit up vector in that frame and where it came from.
 """
 
 from __future__ import annotations
@@ -39,20 +42,19 @@ def _across_from_pelvis(P3: np.ndarray, ok3: np.ndarray, n: np.ndarray, along: n
     return v / np.linalg.norm(v) if v @ n > 0 else n
 
 
-def _lower_sole(P3: np.ndarray, ok3: np.ndarray, soles: Sequence[int], body_up: np.ndarray,
-                frames: np.ndarray | None, window: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per row, which sole keypoint is the foot on the floor: ``(rows, keypoints)`` index arrays.
+def _lower_sole(soles: np.ndarray, body_up: np.ndarray, frames: np.ndarray | None, window: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Per row, which sole is the foot on the floor: ``(rows, soles)`` index arrays into ``soles``.
 
-    The lower one, judged by each sole's median height over the frames within ``window`` of the
-    row's (one person per frame, ``frames`` given), else by the row's own heights. Why not the
-    row's own: the lower of two noisy heights is biased down by the noise, which varies along a
-    walk with the distance to the cameras (the triangulated soles scatter 5 cm per frame on two
-    cameras); decided on the neighbouring frames, the choice hardly depends on the frame's own
-    noise (gravity 0.5 -> 0.3, 0.6 -> 0.3 and 0.6 -> 0.2 deg on three of the benchmark's walks; the
-    2-camera seed-2 one stays at its noise floor, 1.0 -> 1.1; docs/calibration.md).
+    ``soles``: ``(N, S, 3)`` per row the candidate contact points (NaN where unknown). The lower
+    one, judged by each sole's median height over the frames within ``window`` of the row's (one
+    person per frame, ``frames`` given), else by the row's own heights. Why not the row's own: the
+    lower of two noisy heights is biased down by the noise, which varies along a walk with the
+    distance to the cameras (the triangulated soles scatter 5 cm per frame on two cameras); decided
+    on the neighbouring frames, the choice hardly depends on the frame's own noise (gravity 0.5 ->
+    0.3, 0.6 -> 0.3 and 0.6 -> 0.2 deg on three of the benchmark's walks; docs/calibration.md).
     """
-    sk = np.asarray(soles)
-    h = np.where(ok3[:, sk], P3[:, sk] @ body_up, np.nan)  # (N, S)
+    h = soles @ body_up  # (N, S), NaN where unknown
     judge = h
     if frames is not None and window > 0 and np.unique(frames).size == len(frames):
         order = np.argsort(frames)
@@ -65,7 +67,7 @@ def _lower_sole(P3: np.ndarray, ok3: np.ndarray, soles: Sequence[int], body_up: 
         judge[order] = med
         judge = np.where(np.isfinite(judge) & np.isfinite(h), judge, h)
     rows = np.flatnonzero(np.isfinite(h).any(1))
-    pick = sk[np.argmin(np.where(np.isfinite(judge[rows]), judge[rows], np.inf), axis=1)]
+    pick = np.argmin(np.where(np.isfinite(judge[rows]), judge[rows], np.inf), axis=1)
     return rows, pick
 
 
@@ -94,12 +96,17 @@ def world_up(P3: np.ndarray, ok3: np.ndarray, *, floor_keypoints: Sequence[int],
              pelvis_keypoint: int,
              neck_keypoint: int, min_floor_spread_m: float = 0.1, use_both_feet: bool = True,
              across_walk: str = "auto", min_walk_width_m: float = 0.1, frames: np.ndarray | None = None,
-             foot_window: int = 4) -> tuple[np.ndarray, str]:
+             foot_window: int = 4, sole_offsets: np.ndarray | None = None, rejudge: int = 2) -> tuple[np.ndarray, str]:
     """Up from the floor the feet touch over time, or from the torso.
 
     Args:
         P3: ``(N, K, 3)`` triangulated keypoints, one row per person and frame, metres, any frame.
         ok3: ``(N, K)`` bool, the keypoints triangulated.
+        sole_offsets: ``(N, S, 3)`` per row and floor keypoint, the vector from that keypoint to the
+            lowest surface point of its foot (``P3``'s orientation, metres; NaN where unknown): the
+            floor is then fit to those contact points, not to the keypoints. ``None``: the keypoints.
+        rejudge: times the lower foot is judged again along the fitted floor's normal, and the
+            floor refit (0: judged along the torso's axis only).
         frames: ``(N,)`` int, each row's frame (one person per frame: the rows are then one track);
             ``None``: rows unrelated in time.
         foot_window: frames either side over which the lower foot is judged (see
@@ -119,15 +126,24 @@ def world_up(P3: np.ndarray, ok3: np.ndarray, *, floor_keypoints: Sequence[int],
     body_up /= np.linalg.norm(body_up)
     up, up_source = body_up, "body axis"
     # The floor: per person-frame the lower of the sole keypoints (the foot on the floor), over time.
-    soles = list(floor_keypoints)
-    low = P3[_lower_sole(P3, ok3, soles, body_up, frames, foot_window)]
-    allsole = np.array([P3[pi, k] for pi in range(n_rows) for k in soles if ok3[pi, k]]).reshape(-1, 3)
+    sk = list(floor_keypoints)
+    soles = np.where(ok3[:, sk, None], P3[:, sk], np.nan)
+    if sole_offsets is not None:
+        soles = soles + sole_offsets
+    low = soles[_lower_sole(soles, body_up, frames, foot_window)]
+    allsole = soles[np.isfinite(soles).all(-1)]
     if len(low) >= 10:
         c = low.mean(0)
         _, S, Vt = np.linalg.svd(low - c, full_matrices=False)
         n = Vt[2] * np.sign(Vt[2] @ body_up)
         if S[0] / np.sqrt(len(low)) >= min_floor_spread_m and _angle_deg(n, body_up) < 20:
             n = _floor_plane(low, allsole if use_both_feet else None, body_up)
+            # Which foot is lower is a question about gravity: judged again along the floor's
+            # normal, not the torso's axis, which leans with the posture (7 deg on the CMU dance,
+            # whose error-free floor then tilted 0.8 deg; 0.6 judged along the floor).
+            for _ in range(rejudge):
+                low = soles[_lower_sole(soles, n, frames, foot_window)]
+                n = _floor_plane(low, allsole if use_both_feet else None, body_up)
             up, up_source = n, "floor plane"
             # A walk along a line pins the floor's tilt along it only: across it the feet's lateral
             # spread (the stance width, 10-20 cm) is all there is, and the foot keypoints' height

@@ -20,6 +20,7 @@ from calib.person import (
     adjust_with_bodies,
     calibrate_from_people,
     kabsch,
+    merge_split_people,
     rig_errors,
 )
 from calib.simulate import ring_rig
@@ -145,6 +146,56 @@ def test_noise_free_bodies_give_the_rig_exactly():
     d = dets["cam0"]
     with pytest.raises(PersonCalibrationError, match="standing_height_m"):
         PersonDetections(d.points_cam, d.keypoints_px, d.valid, standing_height_m=np.ones(3))
+
+
+def test_one_persons_views_split_into_two_clusters_are_merged_two_people_are_not():
+    truth = ring_rig(4, radius_m=3.5, spread_deg=300, rng=np.random.default_rng(3))
+    dets, _ = _clean_detections(truth, T=3)
+    # Slot 1 of every camera: a second person 1 m beside the first.
+    two = {}
+    for cam in truth:
+        d = dets[cam.name]
+        pc2 = cam.to_cam(cam.to_world(d.points_cam[:, 0]) + [1.0, 0, 0])
+        kp2 = cam.project_cam(pc2.reshape(-1, 3)).reshape(pc2.shape[0], 24, 2)
+        two[cam.name] = PersonDetections(np.stack([d.points_cam[:, 0], pc2], 1),
+                                         np.stack([d.keypoints_px[:, 0], kp2], 1), np.ones((3, 2), bool))
+    by_index = [two[c.name] for c in truth]
+    split = [(0, [(0, 0), (1, 0)]), (0, [(2, 0), (3, 0)]),   # one person, its views in two clusters
+             (1, [(0, 0), (1, 0)]), (1, [(2, 1), (3, 1)]),   # two people, 1 m apart
+             (2, [(0, 0), (1, 0)]), (2, [(0, 1), (2, 0)])]   # a camera in both: never one person
+    got = merge_split_people(split, by_index, list(truth), pelvis_keypoint=0)
+    assert got == [(0, [(0, 0), (1, 0), (2, 0), (3, 0)]), *split[2:]]
+
+
+def test_the_floor_is_fit_to_the_soles_surface_not_to_joints_whose_height_goes_with_the_place():
+    """A person walks a circle with the feet pitched more the farther along x they are (toe joints
+    from 0 to 8 cm above the floor, as on the CMU dance), exactly seen. Their soles' surface stays on
+    the floor: fit to it, up is exact; fit to the toe joints it tilts by their slope, 2.3 deg."""
+    truth = ring_rig(3, radius_m=3.5, spread_deg=200, rng=np.random.default_rng(6))
+    T = 60
+    J = _rest_joints() - [0, 0, 0.03]  # toe joints on the floor at rest
+    a = np.linspace(0, 2 * np.pi, T, endpoint=False)
+    pos = np.stack([np.cos(a), np.sin(a), np.zeros(T)], 1)
+    world = J[None] + pos[:, None]
+    world[:, [10, 11], 2] += 0.04 * (1 + pos[:, :1])  # pitch: 0.04 m per metre along x
+    # The surface: per foot a sole patch on the floor just behind the toe joint, and the head's top.
+    sole = np.concatenate([world[:, [k]] + np.array([[dx, dy, 0]]) for k in (10, 11)
+                           for dx in (-0.05, 0.0) for dy in (-0.02, 0.02)], 1)
+    sole[..., 2] = 0.0
+    surface = np.concatenate([sole, world[:, [15]] + [0, 0, 0.1]], 1)
+    dets = {}
+    for cam in truth:
+        pc = cam.to_cam(world)
+        kp = cam.project_cam(pc.reshape(-1, 3)).reshape(T, 24, 2)
+        dets[cam.name] = PersonDetections(pc[:, None], kp[:, None], np.ones((T, 1), bool),
+                                          surface_cam=cam.to_cam(surface)[:, None])
+    cams = [c.with_pose(np.eye(3), np.zeros(3)) for c in truth]
+    on_surface = rig_errors(calibrate_from_people(cams, dets).rig, truth)
+    joints_only = {n: PersonDetections(d.points_cam, d.keypoints_px, d.valid) for n, d in dets.items()}
+    on_joints = rig_errors(calibrate_from_people(cams, joints_only).rig, truth)
+    assert on_surface["gravity_deg"] < 0.05, on_surface["gravity_deg"]
+    assert all(abs(h) < 2e-3 for h in on_surface["camera_height_m"].values())  # the floor at the soles
+    assert abs(on_joints["gravity_deg"] - np.degrees(np.arctan(0.04))) < 0.3, on_joints["gravity_deg"]
 
 
 def test_split_half_check_of_noise_free_bodies_finds_no_difference():
