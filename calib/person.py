@@ -574,12 +574,14 @@ def _surface_offsets(persons: list[tuple[int, list[tuple[int, int]]]], detection
                 continue
             R = poses[ci][0]
             S, kp = d.surface_cam[t, s], d.points_cam[t, s, ks]
-            dist = np.linalg.norm(S[:, None] - kp[None], axis=-1)  # (V, len(ks))
+            with np.errstate(invalid="ignore"):
+                dist = np.where(d.keypoint_valid[t, s, ks][None], np.linalg.norm(S[:, None] - kp[None], axis=-1),
+                                np.inf)  # (V, len(ks)); a missing keypoint owns no vertex
             part, h = np.argmin(dist, axis=1), S @ (R @ direction)
             off = np.full((len(ks), 3), np.nan)
             for j in range(len(ks)):
                 mine = np.flatnonzero((part == j) & (dist[:, j] < radius_m))
-                if mine.size and d.keypoint_valid[t, s, ks[j]]:
+                if mine.size:
                     off[j] = (S[mine[np.argmax(h[mine])]] - kp[j]) @ R
             per_view.append(off)
         if per_view:

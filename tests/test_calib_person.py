@@ -198,6 +198,27 @@ def test_the_floor_is_fit_to_the_soles_surface_not_to_joints_whose_height_goes_w
     assert abs(on_joints["gravity_deg"] - np.degrees(np.arctan(0.04))) < 0.3, on_joints["gravity_deg"]
 
 
+def test_surface_offsets_reach_each_parts_farthest_vertex_and_skip_a_missing_keypoint():
+    from calib.person import _surface_offsets
+
+    kp = np.zeros((1, 1, 24, 3))
+    kp[0, 0, 10], kp[0, 0, 11] = [0.15, 0, 3.0], [-0.15, 0, 3.0]
+    # Two vertices under each sole keypoint, the lower (camera +y) 4 cm and 6 cm down; one far away.
+    S = np.array([[[[0.15, 0.02, 3.0], [0.17, 0.04, 3.0], [-0.15, 0.06, 3.05], [-0.15, 0.01, 3.0], [0, 0.9, 3.0]]]])
+    d = PersonDetections(kp, np.zeros((1, 1, 24, 2)), np.ones((1, 1), bool), surface_cam=S)
+    turn = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # reference from camera: camera +y is reference +z
+    down = turn.T @ np.array([0, 1.0, 0])  # the direction "lowest" is taken along, reference frame
+    got = _surface_offsets([(0, [(0, 0)])], [d], [(turn, np.zeros(3))], [10, 11], down)
+    assert np.allclose(got[0], [(np.array([0.02, 0.04, 0]) @ turn), (np.array([0, 0.06, 0.05]) @ turn)])
+    missing = PersonDetections(np.where(np.arange(24)[:, None] == 11, np.nan, kp[0, 0])[None, None], d.keypoints_px,
+                               d.valid, surface_cam=S)
+    got = _surface_offsets([(0, [(0, 0)])], [missing], [(turn, np.zeros(3))], [10, 11], down)
+    # The missing keypoint owns no vertex (its foot's are beyond the radius of the other).
+    assert np.allclose(got[0, 0], np.array([0.02, 0.04, 0]) @ turn) and np.isnan(got[0, 1]).all()
+    assert _surface_offsets([(0, [(0, 0)])], [PersonDetections(kp, d.keypoints_px, d.valid)], [(turn, np.zeros(3))],
+                            [10, 11], down) is None
+
+
 def test_split_half_check_of_noise_free_bodies_finds_no_difference():
     from calib.person_check import split_half_check
 
