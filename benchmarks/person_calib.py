@@ -154,7 +154,9 @@ def run_case(out: Path, cameras: int, motion: str, frames: int, dance_file: Path
     # The data's own estimate of the error (calib.person_check), against the depth-scale rig's true one.
     check, _ = split_half_check(cams, dets)
     row["split_half"] = {"rotation_deg": round(check.rotation_deg, 3), "centre_m": round(check.centre_m, 4)}
-    row["rotation_limit"] = rotation_averaging_limit(sc.rig, sc.truth, cfg.errors, np.random.default_rng(seed))
+    # The limit depends on the rig and the motion only, the same for every error draw: the first's.
+    row["rotation_limit"] = (rotation_averaging_limit(sc.rig, sc.truth, cfg.errors, np.random.default_rng(seed))
+                             if error_seed is None else None)
     row["board"] = summarise(board_errors(sc.rig, np.random.default_rng(seed)))
     if do_fuse:
         aligned = align_rig(est.rig, sc.rig)
@@ -212,7 +214,7 @@ def over_draws(rows: list[dict]) -> str:
         for title, part, key in SUMMARISED:
             v = np.array([r[part][key] for r in rs], float) * (100 if "cm" in title else 1)
             cells.append(f"{np.median(v):.2f} / {v.max():.2f}")
-        lim = rs[0]["rotation_limit"]  # the rig and motion's, the same for every draw
+        lim = rs[0]["rotation_limit"]  # the first draw's (error seed None): the rig and motion's
         cells += [f"{lim['median_deg']:.2f} / {lim['p_over_1deg']:.2f}", f"{lim['gravity_median_deg']:.2f}"]
         lines.append(f"| {case} | {len(rs)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -602,9 +602,9 @@ def merge_split_people(persons: list[tuple[int, list[tuple[int, int]]]], detecti
     one-person rules (the height from the bone chain, the lower foot over neighbouring frames) off
     for the whole capture: on the benchmark's 4-camera dance, 2 of 6 error draws had one such frame,
     and their ``--height`` scale came from the head top, 1.7 and 2.3 % off (0.06 and 0.18 %
-    merged; ``benchmarks/person_calib.py --error-draws``). Two people's
-    pelvises cannot be closer than about their own width, so clusters with disjoint cameras whose
-    pelvises, triangulated from the first poses, lie within ``max_m`` are the same person.
+    merged; ``benchmarks/person_calib.py --error-draws``). Two people's pelvises cannot be closer
+    than about their own width, so clusters with disjoint cameras whose pelvises, triangulated
+    from the first poses, lie within ``max_m`` are the same person.
 
     Args:
         persons: per cluster ``(frame, [(camera index, detection slot), ...])``, sorted by frame.

@@ -37,8 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-_COLUMNS = [("MPJPE mm", "mpjpe_mm"), ("MPJPE p95 mm", "mpjpe_p95_mm"), ("PA-MPJPE mm", "pa_mpjpe_mm"), ("PVE mm", "pve_mm"), ("world mm", "world_mm"),
-            ("root mm", "root_err_mm"), ("orient deg", "orient_err_deg"), ("jitter mm/f²", "jitter_mm"),
+_COLUMNS = [("MPJPE mm", "mpjpe_mm"), ("MPJPE p95 mm", "mpjpe_p95_mm"), ("PA-MPJPE mm", "pa_mpjpe_mm"),
+            ("PVE mm", "pve_mm"), ("world mm", "world_mm"), ("root mm", "root_err_mm"), ("orient deg", "orient_err_deg"), ("jitter mm/f²", "jitter_mm"),
             ("ms/frame", "ms_per_frame")]
 
 

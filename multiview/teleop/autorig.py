@@ -222,17 +222,15 @@ class LiveCalibration:
         """``calibrate_from_people``'s settings, the same for the rig and its check."""
         return {"height_m": self.auto.height_m, "require_all": True}
 
-    def calibrate(self, window: Sequence[tuple[float, Sequence[Sequence[View]]]]) -> CalibratedRig:
-        """Calibrate from a window of frame sets (``(timestamp, views per camera)``) and write the rig.
+    def _calibrate_window(self, window: Sequence[tuple[float, Sequence[Sequence[View]]]]
+                          ) -> tuple[CalibratedRig, tuple[list, dict]]:
+        """Calibrate from a window of frame sets (``(timestamp, views per camera)``) and write the
+        rig; returns it and the calibration's inputs (cameras, detections) for the check.
 
         Raises:
             calib.person.PersonCalibrationError: the person cannot calibrate the cameras (the reason
                 says why); ValueError: the inputs lack what the calibration needs (image size, ...).
         """
-        return self._calibrate_window(window)[0]
-
-    def _calibrate_window(self, window):  # noqa: ANN001, ANN202
-        """:meth:`calibrate`, and the calibration's inputs (cameras, detections) for the check."""
         from calib.io import save_rig
         from calib.person import calibrate_from_people
         from calib.rig import Rig
